@@ -1,0 +1,45 @@
+# Developer entry points. `make demo` and `make test` bootstrap everything they need.
+PYTHON311 ?= python3.11
+VENV      := .venv
+VENV_NP2  := .venv-np2
+SITE       = lib/python3.11/site-packages
+
+.PHONY: demo test test-np1 test-np2 bench clean
+
+# A venv for one requirements file; the repository root is importable as `plastic_deform`
+# through a symlink farm + .pth file (the root *is* the extension package).
+define make_venv
+	rm -rf $(1)
+	$(PYTHON311) -m venv $(1)
+	$(1)/bin/pip install --quiet --disable-pip-version-check -r $(2)
+	mkdir -p $(1)/pkg
+	ln -sfn $(CURDIR) $(1)/pkg/plastic_deform
+	echo "$(CURDIR)/$(1)/pkg" > $(1)/$(SITE)/plastic_deform_root.pth
+	cp $(2) $(1)/.requirements
+endef
+
+$(VENV)/.requirements: requirements/py311-np1.txt
+	$(call make_venv,$(VENV),$<)
+
+$(VENV_NP2)/.requirements: requirements/py311-np2.txt
+	$(call make_venv,$(VENV_NP2),$<)
+
+demo: $(VENV)/.requirements
+	mkdir -p out
+	$(VENV)/bin/python -m plastic_deform.solver solve \
+	    $(CURDIR)/solver/data/bunny.off solver/data/bunny_grow.json \
+	    -o out/demo.obj --report out/demo_report.json
+
+test: test-np1 test-np2
+
+test-np1: $(VENV)/.requirements
+	$(VENV)/bin/python -m pytest -q tests
+
+test-np2: $(VENV_NP2)/.requirements
+	$(VENV_NP2)/bin/python -m pytest -q tests/solver
+
+bench: $(VENV)/.requirements
+	$(VENV)/bin/python bench/run.py
+
+clean:
+	rm -rf $(VENV) $(VENV_NP2) out
