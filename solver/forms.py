@@ -1,0 +1,173 @@
+"""Discrete fundamental forms of the current mesh and their derivatives (paper Sec. 3.2.1).
+
+Triangle ``t = (x0, x1, x2)`` with flap vertices ``o_e`` across the edge opposite ``x_e``.
+Its 18-coordinate stencil is ``[x0, x1, x2, o0, o1, o2]`` (DESIGN §2).
+
+First form (Eq. 11) as the 3-vector ``alpha = (e1·e1, e1·e2, e2·e2)``, ``e1 = x1 - x0``,
+``e2 = x2 - x0``. Second form (Eq. 12) through the three mid-edge scalars
+``II_e = q_e · n_e``, ``q_e = x_{e+1} + x_{e+2} - 2 x_e``, ``n_e = normalize(N_t + N_u)``:
+``b = -[[II0 + II1, II0], [II0, II0 + II2]]`` (:data:`II_BASIS`).
+"""
+
+import numpy as np
+
+from .linalg import cross, normalize, skew
+
+# Symmetric 2x2 matrix <-> 3-vector (X00, X01, X11): X = sum_c x_c SYM_BASIS[c].
+SYM_BASIS = np.array([[[1.0, 0.0], [0.0, 0.0]],
+                      [[0.0, 1.0], [1.0, 0.0]],
+                      [[0.0, 0.0], [0.0, 1.0]]])
+# b = sum_e II_e II_BASIS[e].
+II_BASIS = -np.array([[[1.0, 1.0], [1.0, 1.0]],
+                      [[1.0, 0.0], [0.0, 0.0]],
+                      [[0.0, 0.0], [0.0, 1.0]]])
+
+# Hessians of alpha_c w.r.t. (x0, x1, x2), per coordinate (the full 9x9 is kron(., I3)).
+_ALPHA_HESS = np.array([[[2, -2, 0], [-2, 2, 0], [0, 0, 0]],
+                        [[2, -1, -1], [-1, 0, 1], [-1, 1, 0]],
+                        [[2, 0, -2], [0, 0, 0], [-2, 0, 2]]], dtype=float)
+
+# q_e as a combination of (x0, x1, x2, o_e).
+_Q_COEF = np.array([[-2.0, 1.0, 1.0, 0.0],
+                    [1.0, -2.0, 1.0, 0.0],
+                    [1.0, 1.0, -2.0, 0.0]])
+
+
+def sym_to_mat(v):
+    """(..., 3) symmetric 3-vectors -> (..., 2, 2) matrices."""
+    return np.einsum("...c,cij->...ij", v, SYM_BASIS)
+
+
+def mat_to_sym(M):
+    """(..., 2, 2) -> (..., 3) taking (M00, M01, M11)."""
+    return np.stack([M[..., 0, 0], M[..., 0, 1], M[..., 1, 1]], axis=-1)
+
+
+def face_normals(x, faces):
+    """Unnormalized (area-weighted) normals ``(x1 - x0) x (x2 - x0)``, shape (m, 3)."""
+    p = x[faces]
+    return cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+
+
+def first_form(x, faces):
+    """alpha (m, 3) and its Jacobian w.r.t. (x0, x1, x2): (m, 3, 9)."""
+    p = x[faces]
+    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    alpha = np.stack([(e1 * e1).sum(1), (e1 * e2).sum(1), (e2 * e2).sum(1)], axis=1)
+    J = np.zeros((len(faces), 3, 9))
+    J[:, 0, 0:3], J[:, 0, 3:6] = -2 * e1, 2 * e1
+    J[:, 1, 0:3], J[:, 1, 3:6], J[:, 1, 6:9] = -(e1 + e2), e2, e1
+    J[:, 2, 0:3], J[:, 2, 6:9] = -2 * e2, 2 * e2
+    return alpha, J
+
+
+def first_form_hessian(g):
+    """sum_c g_c ∇²alpha_c for per-face weights g (m, 3): (m, 9, 9)."""
+    H3 = np.einsum("mc,cij->mij", g, _ALPHA_HESS)
+    return np.einsum("mij,ab->miajb", H3, np.eye(3)).reshape(len(g), 9, 9)
+
+
+def _normal_jacobians(a, b, c):
+    """d/d(a, b, c) of N = (b - a) x (c - a): three (m, 3, 3) blocks."""
+    return skew(c - b), skew(a - c), skew(b - a)
+
+
+def _triple_hessian(v):
+    """Hessian of v·((b-a) x (c-a)) w.r.t. (a, b, c) for fixed v: (m, 9, 9).
+
+    Blocks (a,b), (b,c), (c,a) are -[v]x and their transposes +[v]x; diagonal blocks vanish.
+    """
+    S = skew(v)
+    H = np.zeros((len(v), 3, 3, 3, 3))
+    for i in range(3):
+        j = (i + 1) % 3
+        H[:, i, :, j, :] = -S
+        H[:, j, :, i, :] = S
+    return H.reshape(len(v), 9, 9)
+
+
+class SecondForm:
+    """Mid-edge scalars II_e of the current mesh and their derivatives on the flap stencil.
+
+    ``grad`` (m, 3, 12) and ``hess`` (m, 3, 12, 12) are w.r.t. the local stencil
+    ``(x0, x1, x2, o_e)`` of each edge e; boundary edges have zero ``o_e`` derivatives.
+    """
+
+    def __init__(self, x, faces, opposite, with_hessian=True):
+        m = len(faces)
+        boundary = opposite < 0
+        p = x[faces]                                     # (m, 3, 3)
+        o = x[np.where(boundary, faces, opposite)]       # dummy vertex on the boundary
+        Nt = cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+        dNt = _normal_jacobians(p[:, 0], p[:, 1], p[:, 2])
+        self.II = np.zeros((m, 3))
+        self.grad = np.zeros((m, 3, 12))
+        self.hess = np.zeros((m, 3, 12, 12)) if with_hessian else None
+        for e in range(3):
+            e1, e2 = (e + 1) % 3, (e + 2) % 3
+            a, b, c = p[:, e2], p[:, e1], o[:, e]        # neighbor face, same orientation
+            Nu = cross(b - a, c - a)
+            inner = ~boundary[:, e]
+            mvec = Nt + Nu * inner[:, None]
+            # Jm: (m, 3, 12) = dm/d(x0, x1, x2, o)
+            Jm = np.zeros((m, 3, 4, 3))
+            for v in range(3):
+                Jm[:, :, v] = dNt[v]
+            dNu = _normal_jacobians(a, b, c)
+            w = inner[:, None, None]
+            Jm[:, :, e2] += dNu[0] * w
+            Jm[:, :, e1] += dNu[1] * w
+            Jm[:, :, 3] += dNu[2] * w
+            Jm = Jm.reshape(m, 3, 12)
+            q = np.einsum("v,mvk->mk", _Q_COEF[e, :3], p)
+            length = np.linalg.norm(mvec, axis=1)
+            n = mvec / length[:, None]
+            nq = (n * q).sum(1)
+            self.II[:, e] = nq
+            v = (q - n * nq[:, None]) / length[:, None]  # dII/dm
+            Jq = np.kron(_Q_COEF[e], np.eye(3))          # (3, 12)
+            self.grad[:, e] = n @ Jq + np.einsum("mk,mkj->mj", v, Jm)
+            if not with_hessian:
+                continue
+            P = (np.eye(3) - n[:, :, None] * n[:, None, :]) / length[:, None, None]
+            Hm = (-(q[:, :, None] * n[:, None, :] + n[:, :, None] * q[:, None, :])
+                  - nq[:, None, None] * np.eye(3)
+                  + 3 * nq[:, None, None] * n[:, :, None] * n[:, None, :]) / length[:, None, None] ** 2
+            cross_term = np.einsum("ki,mkl,mlj->mij", Jq, P, Jm)
+            H = cross_term + cross_term.transpose(0, 2, 1)
+            H += np.einsum("mki,mkl,mlj->mij", Jm, Hm, Jm)
+            # v·∇²N terms: own face on (x0, x1, x2), neighbor on (x_{e+2}, x_{e+1}, o_e)
+            H[:, :9, :9] += _triple_hessian(v)
+            Hu = _triple_hessian(v * inner[:, None]).reshape(m, 3, 3, 3, 3)
+            idx = [e2, e1, 3]
+            H4 = H.reshape(m, 4, 3, 4, 3)
+            for r in range(3):
+                for s in range(3):
+                    H4[:, idx[r], :, idx[s], :] += Hu[:, r, :, s, :]
+            self.hess[:, e] = H4.reshape(m, 12, 12)
+
+    @property
+    def b(self):
+        """Second fundamental form (m, 2, 2)."""
+        return np.einsum("me,eij->mij", self.II, II_BASIS)
+
+
+def stencil_slots(e):
+    """Positions of the local stencil (x0, x1, x2, o_e) inside the 18-coordinate flap stencil."""
+    verts = [0, 1, 2, 3 + e]
+    return np.concatenate([np.arange(3 * v, 3 * v + 3) for v in verts])
+
+
+def orthonormal_frames(x, faces):
+    """Per-face frames ``B = [t1, t2]`` (m, 3, 2) and ``M = Bᵀ D`` (m, 2, 2), upper triangular."""
+    p = x[faces]
+    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    n = normalize(cross(e1, e2))
+    t1 = normalize(e1)
+    t2 = cross(n, t1)
+    B = np.stack([t1, t2], axis=2)
+    M = np.zeros((len(faces), 2, 2))
+    M[:, 0, 0] = np.linalg.norm(e1, axis=1)
+    M[:, 0, 1] = (t1 * e2).sum(1)
+    M[:, 1, 1] = (t2 * e2).sum(1)
+    return B, M
