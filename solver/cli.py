@@ -1,0 +1,415 @@
+"""Command line: ``python -m plastic_deform.solver solve MESH LANDMARKS.json -o OUT.obj``.
+
+Contract (DESIGN.md §10)::
+
+    python -m plastic_deform.solver solve MESH LANDMARKS.json -o OUT.obj [--report REPORT.json]
+        [--backend auto|python|igl] [--alpha A] [--beta B] [--thickness H] [--max-iters N] [--quiet]
+
+- ``MESH``: OBJ or OFF; polygons are fan-triangulated for the solve, and ``OUT`` (OBJ, or OFF if
+  it ends in ``.off``) gets the deformed vertices, in the input order, with the input's polygons.
+- ``LANDMARKS.json``: ``{"landmarks": [{"vertex": 12, "target": [x, y, z]}, ...],
+  "fixed": [0, 1, 2], "settings": {"alpha": 1.0, ...}}``. ``fixed`` and ``settings`` are
+  optional; a landmark may carry ``"weight"``. Setting names must be fields of
+  :class:`plastic_deform.solver.Settings` (unknown names are an error); command-line flags
+  override the JSON settings. Unknown keys elsewhere only draw a warning.
+- ``--report``: JSON with ``iterations`` (index, objective, landmark_rms, landmark_max, step,
+  seconds), ``landmark_error_diag100``, ``total_seconds``, ``backend``, ``converged``,
+  ``cancelled``, plus ``stop_reason``, ``messages``, ``settings``, ``mesh``, ``landmarks_file``,
+  ``n_vertices``, ``n_triangles``, ``n_polygons``.
+- Progress: one line per Gauss-Newton iteration on stderr (``--quiet`` silences it).
+- Exit status: 0 on success; 2 with one line ``error: <message>`` on stderr for bad input
+  (nothing is written); 130 when interrupted. Outputs are written only after a successful
+  solve, each to a temporary file that is then renamed into place.
+"""
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import sys
+import tempfile
+
+import numpy as np
+
+from .errors import SolverError
+from .mesh import check_landmarks, read_mesh, triangulate, write_obj, write_off
+
+EXIT_OK = 0
+EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
+
+# command-line flag -> Settings field
+FLAG_SETTINGS = {
+    "alpha": "alpha",
+    "beta": "beta",
+    "thickness": "thickness",
+    "max_iters": "max_iters",
+    "backend": "backend",
+}
+
+
+class InputError(ValueError):
+    """Bad command-line input (files, JSON structure, settings)."""
+
+
+def _load_api():
+    """``(solve, Settings)`` from :mod:`plastic_deform.solver`; a function so tests can substitute."""
+    from . import Settings, solve
+
+    return solve, Settings
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2 (argparse prints usage + message otherwise)
+        self.exit(EXIT_BAD_INPUT, f"error: {message} (see --help)\n")
+
+
+def build_parser():
+    parser = _Parser(
+        prog="python -m plastic_deform.solver",
+        description="Large-strain surface modeling with plasticity (Wen, Wang, Barbič).",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    p = sub.add_parser(
+        "solve",
+        help="deform a mesh so that landmarks reach their targets",
+        description="Deform MESH so that the landmarks of LANDMARKS.json reach their targets.",
+    )
+    p.add_argument("mesh", metavar="MESH", help="input mesh (.obj or .off)")
+    p.add_argument("landmarks", metavar="LANDMARKS.json", help="landmarks, fixed vertices, settings")
+    p.add_argument("-o", "--output", metavar="OUT.obj", required=True,
+                   help="deformed mesh (same vertex order and faces as MESH; .obj or .off)")
+    p.add_argument("--report", metavar="REPORT.json", help="write the iteration history as JSON")
+    p.add_argument("--backend", choices=("auto", "python", "igl"), help="linear-algebra backend")
+    p.add_argument("--alpha", type=float, metavar="A", help="plastic smoothness weight (|L p|^2)")
+    p.add_argument("--beta", type=float, metavar="B", help="plastic magnitude weight (|p - p0|^2)")
+    p.add_argument("--thickness", type=float, metavar="H", help="shell thickness (bounding-box diagonal 1)")
+    p.add_argument("--max-iters", type=int, metavar="N", dest="max_iters",
+                   help="maximum number of Gauss-Newton iterations")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+    return parser
+
+
+# ---------------------------------------------------------------------------------------------
+# landmarks JSON
+
+
+def _is_int(x):
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def _is_number(x):
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def parse_landmarks(data, source="landmarks"):
+    """Validate the structure of a landmarks JSON document.
+
+    Returns ``(landmarks list[int], targets list[list[float]], fixed list[int], weights
+    list[float] or None, settings dict, warnings list[str])``. Value checks (ranges, NaN,
+    duplicates) are left to :func:`plastic_deform.solver.mesh.check_landmarks`.
+    """
+    warnings = []
+    if not isinstance(data, dict):
+        raise InputError(f"{source}: expected a JSON object with a \"landmarks\" list")
+    known = {"landmarks", "fixed", "settings"}
+    for key in data:
+        if key not in known:
+            warnings.append(f"{source}: ignoring unknown key {key!r}")
+    if "landmarks" not in data:
+        raise InputError(f"{source}: missing \"landmarks\" (a list of {{\"vertex\": i, \"target\": [x, y, z]}})")
+    entries = data["landmarks"]
+    if not isinstance(entries, list):
+        raise InputError(f"{source}: \"landmarks\" must be a list, got {type(entries).__name__}")
+    landmarks, targets, weights = [], [], []
+    any_weight = False
+    for i, entry in enumerate(entries):
+        where = f"{source}: landmarks[{i}]"
+        if not isinstance(entry, dict):
+            raise InputError(f"{where}: expected an object {{\"vertex\": i, \"target\": [x, y, z]}}")
+        for key in entry:
+            if key not in ("vertex", "target", "weight"):
+                warnings.append(f"{where}: ignoring unknown key {key!r}")
+        if "vertex" not in entry or "target" not in entry:
+            raise InputError(f"{where}: needs \"vertex\" and \"target\"")
+        vertex, target = entry["vertex"], entry["target"]
+        if not _is_int(vertex):
+            raise InputError(f"{where}.vertex must be an integer vertex index, got {vertex!r}")
+        if not (isinstance(target, list) and len(target) == 3 and all(_is_number(c) for c in target)):
+            raise InputError(f"{where}.target must be a list of 3 numbers, got {json.dumps(target)}")
+        weight = entry.get("weight", 1.0)
+        if "weight" in entry:
+            any_weight = True
+            if not _is_number(weight):
+                raise InputError(f"{where}.weight must be a number, got {weight!r}")
+        landmarks.append(vertex)
+        targets.append([float(c) for c in target])
+        weights.append(float(weight))
+    fixed = data.get("fixed", [])
+    if not (isinstance(fixed, list) and all(_is_int(f) for f in fixed)):
+        raise InputError(f"{source}: \"fixed\" must be a list of integer vertex indices")
+    settings = data.get("settings", {})
+    if not isinstance(settings, dict):
+        raise InputError(f"{source}: \"settings\" must be an object, got {type(settings).__name__}")
+    return landmarks, targets, fixed, (weights if any_weight else None), settings, warnings
+
+
+def load_landmarks(path):
+    """Read and structurally validate a landmarks JSON file (see :func:`parse_landmarks`)."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            text = f.read()
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read landmarks: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path}: not UTF-8 text") from exc
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path}:{exc.lineno}:{exc.colno}: invalid JSON: {exc.msg}") from exc
+    return parse_landmarks(data, os.fspath(path))
+
+
+# ---------------------------------------------------------------------------------------------
+# settings
+
+
+def _setting_names(settings_cls):
+    if hasattr(settings_cls, "field_names"):
+        return list(settings_cls.field_names())
+    return [f.name for f in dataclasses.fields(settings_cls)]
+
+
+def _check_type(name, value, default):
+    """Reject values whose JSON type cannot match the field's default."""
+    if isinstance(default, bool):
+        ok = isinstance(value, bool)
+    elif isinstance(default, int):
+        ok = _is_int(value)
+    elif isinstance(default, float):
+        ok = _is_number(value)
+    elif isinstance(default, str):
+        ok = isinstance(value, str)
+    else:
+        ok = True
+    if not ok:
+        raise InputError(
+            f"setting {name!r} must be a {type(default).__name__}, got {json.dumps(value)}"
+        )
+
+
+def make_settings(settings_cls, json_settings, overrides):
+    """``settings_cls(**json_settings | overrides)`` with name and type checks."""
+    names = _setting_names(settings_cls)
+    unknown = [k for k in json_settings if k not in names]
+    if unknown:
+        raise InputError(
+            f"unknown setting{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))}; "
+            f"valid: {', '.join(names)}"
+        )
+    defaults = {}
+    for f in dataclasses.fields(settings_cls) if dataclasses.is_dataclass(settings_cls) else ():
+        if f.default is not dataclasses.MISSING:
+            defaults[f.name] = f.default
+    for name, value in json_settings.items():
+        if name in defaults:
+            _check_type(name, value, defaults[name])
+    values = dict(json_settings)
+    for flag, value in overrides.items():
+        if value is None:
+            continue
+        field = FLAG_SETTINGS[flag]
+        if field not in names:
+            raise InputError(f"--{flag.replace('_', '-')} is not supported by this solver (no setting {field!r})")
+        values[field] = value
+    try:
+        return settings_cls(**values)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"bad settings: {exc}") from exc
+
+
+# ---------------------------------------------------------------------------------------------
+# output
+
+
+def _jsonable(obj):
+    """Plain JSON types; non-finite floats become null (strict JSON has no NaN)."""
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        return _jsonable(obj.item())
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return _jsonable(dataclasses.asdict(obj))
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
+    return str(obj)
+
+
+def _check_output_path(path, what):
+    directory = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(directory):
+        raise InputError(f"{what} {path}: directory {directory} does not exist")
+    if os.path.isdir(path):
+        raise InputError(f"{what} {path} is a directory")
+
+
+def _temp_beside(path):
+    directory, name = os.path.split(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=directory)
+    os.close(fd)
+    return tmp
+
+
+def write_outputs(out_path, vertices, polygons, report_path=None, report=None):
+    """Write the mesh (and report) to temporary files beside them, then rename both into place."""
+    temps = []
+    try:
+        tmp = _temp_beside(out_path)
+        temps.append(tmp)
+        writer = write_off if out_path.lower().endswith(".off") else write_obj
+        writer(tmp, vertices, polygons)
+        moves = [(tmp, out_path)]
+        if report_path is not None:
+            tmp = _temp_beside(report_path)
+            temps.append(tmp)
+            with open(tmp, "w", encoding="utf-8") as f:
+                json.dump(_jsonable(report), f, indent=1, allow_nan=False)
+                f.write("\n")
+            moves.append((tmp, report_path))
+        for src, dst in moves:
+            os.replace(src, dst)
+    finally:
+        for tmp in temps:
+            if os.path.exists(tmp):
+                os.remove(tmp)
+
+
+# ---------------------------------------------------------------------------------------------
+# main
+
+
+def _fmt(x, spec):
+    try:
+        return format(x, spec)
+    except (TypeError, ValueError):
+        return str(x)
+
+
+def format_iteration(it):
+    return (
+        f"iter {_fmt(it.index, '3d')}  objective {_fmt(it.objective, '.6g')}  "
+        f"landmark rms {_fmt(it.landmark_rms, '.4g')} max {_fmt(it.landmark_max, '.4g')}  "
+        f"step {_fmt(it.step, '.3g')}  {_fmt(it.seconds, '.2f')} s"
+    )
+
+
+def _one_line(message):
+    return " ".join(str(message).split())
+
+
+def run_solve(args, err=sys.stderr):
+    """The ``solve`` subcommand. Raises InputError / SolverError for bad input."""
+    say = (lambda *a: None) if args.quiet else (lambda msg: print(msg, file=err, flush=True))
+    out_path = os.fspath(args.output)
+    if not out_path.lower().endswith((".obj", ".off")):
+        raise InputError(f"output {out_path}: must end in .obj (or .off)")
+    _check_output_path(out_path, "output")
+    if args.report is not None:
+        _check_output_path(args.report, "report")
+
+    landmarks, targets, fixed, weights, json_settings, warnings = load_landmarks(args.landmarks)
+    for w in warnings:
+        say(f"warning: {w}")
+    vertices, polygons = read_mesh(args.mesh)
+    triangles, _ = triangulate(polygons)
+    referenced = np.zeros(len(vertices), dtype=bool)
+    referenced[triangles.reshape(-1)] = True
+    # Fail fast on landmark problems (solve() checks again, along with the mesh).
+    check_landmarks(len(vertices), landmarks, targets, fixed, weights, referenced=referenced)
+
+    solve, settings_cls = _load_api()
+    overrides = {k: getattr(args, k) for k in FLAG_SETTINGS}
+    settings = make_settings(settings_cls, json_settings, overrides)
+    header = [
+        f"{args.mesh}: {len(vertices)} vertices, {len(triangles)} triangles"
+        f"{f' ({len(polygons)} polygons)' if len(polygons) != len(triangles) else ''}; "
+        f"{len(landmarks)} landmarks, {len(fixed)} fixed"
+    ]
+
+    def say_header():  # deferred, so that bad input found by solve() still prints one line only
+        while header:
+            say(header.pop())
+
+    def progress(iteration, _vertices=None):
+        say_header()
+        say(format_iteration(iteration))
+
+    kwargs = dict(fixed=np.asarray(fixed, dtype=np.int64), settings=settings, progress=progress)
+    if weights is not None:
+        kwargs["weights"] = np.asarray(weights, dtype=np.float64)
+    result = solve(
+        vertices, triangles, np.asarray(landmarks, dtype=np.int64),
+        np.asarray(targets, dtype=np.float64).reshape(-1, 3), **kwargs,
+    )
+    say_header()
+    for message in getattr(result, "messages", None) or ():
+        say(f"note: {_one_line(message)}")
+
+    new_vertices = np.asarray(result.vertices, dtype=np.float64)
+    if new_vertices.shape != vertices.shape or not np.isfinite(new_vertices).all():
+        raise SolverError(
+            f"solver returned vertices of shape {new_vertices.shape}"
+            f"{'' if new_vertices.shape != vertices.shape else ' with non-finite values'}; nothing written"
+        )
+    report = None
+    if args.report is not None:
+        report = dict(result.as_report())
+        extra = {
+            "stop_reason": getattr(result, "stop_reason", None),
+            "messages": list(getattr(result, "messages", None) or []),
+            "settings": settings,
+            "mesh": os.fspath(args.mesh),
+            "landmarks_file": os.fspath(args.landmarks),
+            "n_vertices": len(vertices),
+            "n_triangles": len(triangles),
+            "n_polygons": len(polygons),
+        }
+        for key, value in extra.items():
+            report.setdefault(key, value)
+    write_outputs(out_path, new_vertices, polygons, args.report, report)
+
+    n_it = len(getattr(result, "iterations", ()) or ())
+    state = "cancelled" if getattr(result, "cancelled", False) else (
+        "converged" if getattr(result, "converged", False) else "not converged")
+    reason = getattr(result, "stop_reason", None)
+    say(
+        f"{state}{f' ({reason})' if reason else ''} after {n_it} iterations, "
+        f"landmark error {_fmt(getattr(result, 'landmark_error_diag100', float('nan')), '.4g')} "
+        f"(bounding-box diagonal 100), {_fmt(getattr(result, 'total_seconds', float('nan')), '.2f')} s; "
+        f"wrote {out_path}{f' and {args.report}' if args.report else ''}"
+    )
+    return EXIT_OK
+
+
+def main(argv=None, err=None):
+    """Entry point of ``python -m plastic_deform.solver``; returns the exit status."""
+    err = sys.stderr if err is None else err
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "solve":
+            return run_solve(args, err)
+        raise InputError(f"unknown command {args.command!r}")  # pragma: no cover (argparse)
+    except (InputError, SolverError) as exc:
+        print(f"error: {_one_line(exc)}", file=err, flush=True)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("error: interrupted; nothing written", file=err, flush=True)
+        return EXIT_INTERRUPTED
