@@ -358,3 +358,22 @@ def test_module_help_runs():
     assert proc.returncode == 0, proc.stderr
     for flag in ("--report", "--backend", "--alpha", "--beta", "--thickness", "--max-iters", "--quiet"):
         assert flag in proc.stdout
+
+
+def test_demo_landmarks_reproducible(repo_root):
+    """tools/demo/bunny_grow.json is what tools/make_demo_landmarks.py generates (Fig. 17c)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_demo_landmarks", repo_root / "tools" / "make_demo_landmarks.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    v, polys = read_mesh(repo_root / "tools" / "demo" / "bunny.off")
+    assert v.shape == (3485, 3) and len(polys) == 6966
+    data, anchor, ear = mod.grow_landmarks(v, 1.5)
+    assert json.loads((repo_root / "tools" / "demo" / "bunny_grow.json").read_text()) == data
+    # anchor on the base (lowest y), ear tip the highest point; target = 1.5x about the anchor
+    assert v[anchor, 1] == v[:, 1].min() and v[ear, 1] == v[:, 1].max()
+    np.testing.assert_allclose(data["landmarks"][0]["target"], v[anchor] + 1.5 * (v[ear] - v[anchor]))
+    assert data["fixed"] == [anchor] and data["settings"] == {"beta": 0}
+    lm, tg, fx, w, settings, warnings = cli.parse_landmarks(data)
+    assert warnings == []
