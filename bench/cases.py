@@ -1,0 +1,442 @@
+"""Named benchmark cases: mesh + landmarks + anchors + settings (+ ground truth, paper row).
+
+    from bench.cases import get_case, CASES, QUICK
+    case = get_case("bunny_grow")
+    case.vertices (n, 3) float64, case.triangles (m, 3) int64, case.landmarks (k,) int64,
+    case.targets (k, 3) float64, case.fixed (f,) int64, case.settings dict,
+    case.ground_truth (n, 3) or None, case.paper_row dict or None
+
+Every case is deterministic (no randomness; vertex picks are made by geometry rules, see each
+builder). Shared meshes are read from ``$PLASTIC_DEFORM_MESHES`` or, by default, from
+``<repository root>/../shared/data/meshes`` (the same convention as ``tests/conftest.py``).
+
+Landmark counting: the paper's Table 1 counts anchored vertices as landmarks too (cylinder 482 =
+241 fixed + 241 handle vertices of the Botsch–Sorkine selection). Here anchors are ``fixed`` (hard
+constraints, DESIGN §6) and ``landmarks`` are only the moved vertices, so ``n_landmarks`` is
+smaller than the paper's ``#land``; ``paper_row`` keeps the paper's numbers verbatim.
+"""
+
+import functools
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["Case", "CASES", "QUICK", "get_case", "mesh_dir", "read_sel", "read_def", "load_mesh",
+           "PAPER_TABLE1", "icosphere", "grid_plate", "open_tube"]
+
+
+@dataclass
+class Case:
+    name: str
+    vertices: np.ndarray          # (n, 3) float64 rest positions
+    triangles: np.ndarray         # (m, 3) int64, consistently oriented
+    landmarks: np.ndarray         # (k,) int64 vertex indices
+    targets: np.ndarray           # (k, 3) float64 target positions
+    fixed: np.ndarray             # (f,) int64 anchored vertex indices (held at rest)
+    settings: dict = field(default_factory=dict)   # keyword arguments for solver Settings
+    ground_truth: np.ndarray = None                # (n, 3) exact answer, or None
+    paper_row: dict = None                         # Table 1 row of the paper, or None
+    description: str = ""                          # how the case is set up (for reports)
+
+    @property
+    def n_vertices(self):
+        return len(self.vertices)
+
+    @property
+    def n_triangles(self):
+        return len(self.triangles)
+
+
+# -------------------------------------------------------------------------------------------
+# Paper Table 1 (Wen, Wang, Barbič): verbatim. landmark_error is on bounding-box diagonal 100.
+# -------------------------------------------------------------------------------------------
+
+def _row(name, v, t, land, iters, eps, spi):
+    return {"name": name, "n_vertices": v, "n_triangles": t, "n_landmarks": land,
+            "iterations": iters, "landmark_error": eps, "seconds_per_iteration": spi}
+
+
+PAPER_TABLE1 = {
+    "squarespike": _row("squarespike", 441, 800, 84, 13, 0.35, 0.7),
+    "sphere": _row("sphere", 642, 1280, 6, 5, 0.57, 0.6),
+    "beetle": _row("beetle", 941, 1678, 56, 10, 0.25, 1.8),
+    "arch": _row("arch", 1756, 3508, 200, 13, 0.22, 3.6),
+    "bunny": _row("bunny", 2503, 4968, 9, 5, 0.23, 4.1),
+    "cylinder": _row("cylinder", 4802, 9600, 482, 20, 0.01, 11.6),
+    "cactus": _row("cactus", 5261, 10518, 864, 14, 0.05, 15.5),
+    "twist bar": _row("twist bar", 6084, 12106, 962, 15, 0.15, 20.7),
+    "gingerman": _row("gingerman", 10139, 19800, 5, 12, 0.15, 10.8),
+}
+
+
+# -------------------------------------------------------------------------------------------
+# File input
+# -------------------------------------------------------------------------------------------
+
+def mesh_dir():
+    """Folder of the shared meshes: ``$PLASTIC_DEFORM_MESHES`` or ``<repo>/../shared/data/meshes``."""
+    env = os.environ.get("PLASTIC_DEFORM_MESHES")
+    if env:
+        return Path(env)
+    return Path(__file__).resolve().parents[1].parent / "shared" / "data" / "meshes"
+
+
+def _read_off_fallback(path):
+    """Tiny OFF reader (triangles and polygons), used only if ``plastic_deform.solver.mesh`` is
+    not importable."""
+    tokens = []
+    with open(path, "r", encoding="latin-1") as f:
+        for line in f:
+            line = line.split("#", 1)[0].strip()
+            if line:
+                tokens.extend(line.split())
+    if not tokens[0].endswith("OFF"):
+        raise ValueError(f"{path}: not an OFF file")
+    pos = 1
+    n, m = int(tokens[pos]), int(tokens[pos + 1])
+    pos += 3
+    verts = np.array(tokens[pos:pos + 3 * n], dtype=np.float64).reshape(n, 3)
+    pos += 3 * n
+    tris = []
+    for _ in range(m):
+        k = int(tokens[pos])
+        poly = [int(x) for x in tokens[pos + 1:pos + 1 + k]]
+        pos += 1 + k
+        tris.extend((poly[0], poly[i], poly[i + 1]) for i in range(1, k - 1))
+    return verts, np.array(tris, dtype=np.int64).reshape(-1, 3)
+
+
+@functools.lru_cache(maxsize=16)
+def _load_mesh_cached(path):
+    try:
+        from plastic_deform.solver.mesh import read_mesh, triangulate
+    except Exception:       # solver not importable: fall back to the tiny OFF reader
+        read_mesh = None
+    if read_mesh is not None:
+        verts, polys = read_mesh(path)
+        tris, _ = triangulate(polys)
+    else:
+        verts, tris = _read_off_fallback(path)
+    verts = np.asarray(verts, dtype=np.float64)
+    tris = np.asarray(tris, dtype=np.int64)
+    verts.setflags(write=False)
+    tris.setflags(write=False)
+    return verts, tris
+
+
+def load_mesh(relpath):
+    """``(vertices (n,3) float64, triangles (m,3) int64)`` of a shared mesh (fresh copies)."""
+    v, t = _load_mesh_cached(str(mesh_dir() / relpath))
+    return v.copy(), t.copy()
+
+
+def _data_lines(path):
+    """Non-empty lines of a text file with ``#`` comments removed."""
+    out = []
+    with open(path, "r", encoding="latin-1") as f:
+        for line in f:
+            line = line.split("#", 1)[0].strip()
+            if line:
+                out.append(line)
+    return out
+
+
+def read_sel(path, n_vertices=None):
+    """Botsch–Sorkine ``.sel``: one status per vertex (0 fixed, 1 free, 2 handle), ``#`` comments.
+
+    Returns an (n,) int64 array. Raises ValueError for unknown status values or a count that
+    differs from ``n_vertices`` (when given).
+    """
+    tokens = " ".join(_data_lines(path)).split()
+    status = np.array([int(float(t)) for t in tokens], dtype=np.int64)
+    if n_vertices is not None and len(status) != n_vertices:
+        raise ValueError(f"{path}: {len(status)} status values for {n_vertices} vertices")
+    bad = np.flatnonzero((status < 0) | (status > 2))
+    if bad.size:
+        raise ValueError(f"{path}: status values other than 0/1/2 at lines {bad[:8].tolist()}")
+    return status
+
+
+def read_def(path):
+    """Botsch–Sorkine ``.def``: a 4x4 homogeneous handle transform (row-major), ``#`` comments."""
+    tokens = " ".join(_data_lines(path)).split()
+    if len(tokens) != 16:
+        raise ValueError(f"{path}: expected 16 numbers for a 4x4 matrix, got {len(tokens)}")
+    T = np.array(tokens, dtype=np.float64).reshape(4, 4)
+    if not np.allclose(T[3], [0, 0, 0, 1]):
+        raise ValueError(f"{path}: last row of the handle transform is {T[3]}, not [0 0 0 1]")
+    return T
+
+
+def _apply_h(T, X):
+    """Apply a 4x4 homogeneous transform to points X (k, 3)."""
+    Xh = np.c_[X, np.ones(len(X))] @ T.T
+    return Xh[:, :3] / Xh[:, 3:4]
+
+
+# -------------------------------------------------------------------------------------------
+# Generated meshes
+# -------------------------------------------------------------------------------------------
+
+def _signed_volume(V, F):
+    return float(np.einsum("ij,ij->i", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]])).sum() / 6.0)
+
+
+def icosphere(subdivisions=3, radius=1.0):
+    """Icosahedron subdivided ``subdivisions`` times (4-to-1, midpoints projected to the sphere).
+
+    10 * 4**s + 2 vertices, 20 * 4**s triangles (s = 3: 642 / 1280), outward orientation. The
+    icosahedron is the standard one with vertices (0, ±1, ±φ) and cyclic permutations, so the six
+    points (±r, 0, 0), (0, ±r, 0), (0, 0, ±r) are vertices (edge midpoints) for s >= 1.
+    """
+    p = (1.0 + 5.0 ** 0.5) / 2.0
+    V = np.array([[-1, p, 0], [1, p, 0], [-1, -p, 0], [1, -p, 0],
+                  [0, -1, p], [0, 1, p], [0, -1, -p], [0, 1, -p],
+                  [p, 0, -1], [p, 0, 1], [-p, 0, -1], [-p, 0, 1]], dtype=np.float64)
+    F = np.array([[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11],
+                  [1, 5, 9], [5, 11, 4], [11, 10, 2], [10, 7, 6], [7, 1, 8],
+                  [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9],
+                  [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]], dtype=np.int64)
+    V /= np.linalg.norm(V, axis=1, keepdims=True)
+    for _ in range(subdivisions):
+        E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+        uniq, inv = np.unique(np.sort(E, axis=1), axis=0, return_inverse=True)
+        mid = V[uniq[:, 0]] + V[uniq[:, 1]]
+        V = np.vstack([V, mid / np.linalg.norm(mid, axis=1, keepdims=True)])
+        m = len(F)
+        ab, bc, ca = (len(V) - len(uniq) + inv.reshape(-1)).reshape(3, m)
+        a, b, c = F.T
+        F = np.concatenate([np.stack([a, ab, ca], 1), np.stack([b, bc, ab], 1),
+                            np.stack([c, ca, bc], 1), np.stack([ab, bc, ca], 1)])
+    if _signed_volume(V, F) < 0:
+        F = F[:, [0, 2, 1]]
+    return V * radius, F
+
+
+def grid_plate(n=21):
+    """Flat n x n vertex grid on [0,1]^2 (z = 0): vertex (i, j) at (i/(n-1), j/(n-1)) has index
+    j*n + i. Quads are split on alternating diagonals ("union jack": quad (i, j) uses the
+    (i,j)-(i+1,j+1) diagonal when i+j is even, else the other), so the pattern is symmetric about
+    the center and, for odd n, the center vertex has valence 8. Counter-clockwise (normal +z).
+    n = 21: 441 vertices, 800 triangles.
+    """
+    g = np.arange(n)
+    I, J = np.meshgrid(g, g, indexing="xy")
+    V = np.c_[I.ravel() / (n - 1), J.ravel() / (n - 1), np.zeros(n * n)]
+    i, j = np.meshgrid(np.arange(n - 1), np.arange(n - 1), indexing="xy")
+    i, j = i.ravel(), j.ravel()
+    v00, v10, v01, v11 = j * n + i, j * n + i + 1, (j + 1) * n + i, (j + 1) * n + i + 1
+    even = (i + j) % 2 == 0
+    t1 = np.where(even[:, None], np.c_[v00, v10, v11], np.c_[v00, v10, v01])
+    t2 = np.where(even[:, None], np.c_[v00, v11, v01], np.c_[v10, v11, v01])
+    F = np.concatenate([t1, t2]).astype(np.int64)
+    return V, F
+
+
+def open_tube(rings=55, segments=32, length=4.0, radius=0.5):
+    """Open cylinder along x, centered at the origin: ``rings`` circles of ``segments`` vertices,
+    ring r at x = -length/2 + r*length/(rings-1), vertex s at angle 2πs/segments in the y-z plane
+    (y = radius cos, z = radius sin). Vertex index r*segments + s. Quads split on alternating
+    diagonals (by (r+s) parity; segments must be even). Outward normals.
+    Defaults: 1760 vertices, 3456 triangles (the paper's arch has 1756/3508, a closed tube).
+    """
+    if segments % 2:
+        raise ValueError("segments must be even for the alternating split")
+    r, s = np.meshgrid(np.arange(rings), np.arange(segments), indexing="ij")
+    phi = 2 * np.pi * s.ravel() / segments
+    x = -length / 2 + r.ravel() * length / (rings - 1)
+    V = np.c_[x, radius * np.cos(phi), radius * np.sin(phi)]
+    r, s = np.meshgrid(np.arange(rings - 1), np.arange(segments), indexing="ij")
+    r, s = r.ravel(), s.ravel()
+    s1 = (s + 1) % segments
+    a, b, c, d = r * segments + s, r * segments + s1, (r + 1) * segments + s1, (r + 1) * segments + s
+    even = (r + s) % 2 == 0
+    t1 = np.where(even[:, None], np.c_[a, b, c], np.c_[a, b, d])
+    t2 = np.where(even[:, None], np.c_[a, c, d], np.c_[b, c, d])
+    F = np.concatenate([t1, t2]).astype(np.int64)
+    # orientation: the face normal must point away from the axis
+    P = V[F]
+    N = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0])
+    radial = P.mean(1) * np.array([0.0, 1.0, 1.0])
+    if np.einsum("ij,ij->", N, radial) < 0:
+        F = F[:, [0, 2, 1]]
+    return V, F
+
+
+# -------------------------------------------------------------------------------------------
+# Vertex-pick helpers
+# -------------------------------------------------------------------------------------------
+
+def _components(triangles, n_vertices, ids):
+    """Connected components (by mesh edges) of the vertex subset ``ids``, largest first."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    ids = np.asarray(ids, dtype=np.int64)
+    mask = np.zeros(n_vertices, dtype=bool)
+    mask[ids] = True
+    E = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+    E = E[mask[E[:, 0]] & mask[E[:, 1]]]
+    A = sp.coo_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(n_vertices, n_vertices))
+    _, lab = connected_components(A, directed=False)
+    labs, counts = np.unique(lab[ids], return_counts=True)
+    order = np.lexsort((labs, -counts))     # largest first, ties by label: deterministic
+    return [ids[lab[ids] == labs[o]] for o in order]
+
+
+def bunny_picks(V, F):
+    """Deterministic picks on libigl's ``bunny.off`` (Stanford bunny: +y up, facing -x, so the
+    bunny's left is +z).
+
+    - Left front foot: take the bottom layer (y < y_min + 10% of the height), keep its front-most
+      part (x < min x of that layer + 5% of the mesh's x extent); this splits into two connected
+      components, the two front paws. The left paw is the one with the larger mean z; the foot
+      vertex is its lowest vertex (min y, the sole).
+    - Ears: the top layer (y > y_min + 80% of the height) splits into two connected components,
+      the ears. Each ear's vertex is its highest (max y) vertex, the tip. Left ear = larger
+      mean z.
+
+    Returns ``{"foot": i, "left_ear": j, "right_ear": k}``.
+    """
+    lo, hi = V.min(0), V.max(0)
+    ext = hi - lo
+    bottom = np.flatnonzero(V[:, 1] < lo[1] + 0.10 * ext[1])
+    front = bottom[V[bottom, 0] < V[bottom, 0].min() + 0.05 * ext[0]]
+    paws = _components(F, len(V), front)
+    if len(paws) < 2:
+        raise ValueError("bunny foot pick: front paws not separated")
+    left_paw = max(paws[:2], key=lambda c: V[c, 2].mean())
+    foot = int(left_paw[np.argmin(V[left_paw, 1])])
+    top = np.flatnonzero(V[:, 1] > lo[1] + 0.80 * ext[1])
+    ears = _components(F, len(V), top)
+    if len(ears) < 2:
+        raise ValueError("bunny ear pick: ears not separated")
+    ears = sorted(ears[:2], key=lambda c: V[c, 2].mean())
+    right_ear = int(ears[0][np.argmax(V[ears[0], 1])])
+    left_ear = int(ears[1][np.argmax(V[ears[1], 1])])
+    return {"foot": foot, "left_ear": left_ear, "right_ear": right_ear}
+
+
+# -------------------------------------------------------------------------------------------
+# Case builders
+# -------------------------------------------------------------------------------------------
+
+_BS_PAPER = {"cylinder": "cylinder", "cactus": "cactus", "bar": "twist bar", "plane": None}
+
+
+def _botsch_sorkine(name):
+    base = f"botsch_sorkine_2008/{name}"
+    V, F = load_mesh(base + ".off")
+    status = read_sel(mesh_dir() / (base + ".sel"), len(V))
+    T = read_def(mesh_dir() / (base + ".def"))
+    fixed = np.flatnonzero(status == 0)
+    landmarks = np.flatnonzero(status == 2)
+    targets = _apply_h(T, V[landmarks])
+    row = _BS_PAPER[name]
+    return Case(
+        name=name, vertices=V, triangles=F, landmarks=landmarks, targets=targets, fixed=fixed,
+        settings={}, ground_truth=None, paper_row=dict(PAPER_TABLE1[row]) if row else None,
+        description=(f"Botsch-Sorkine 2008 benchmark {name}.off: fixed = .sel status 0 "
+                     f"({len(fixed)}), landmarks = status 2 ({len(landmarks)}) moved by the .def "
+                     f"4x4 transform; free = status 1 ({int((status == 1).sum())})."),
+    )
+
+
+def _bunny(name, ears):
+    V, F = load_mesh("libigl_tutorial_data/bunny.off")
+    picks = bunny_picks(V, F)
+    foot = picks["foot"]
+    landmarks = np.array([picks[e] for e in ears], dtype=np.int64)
+    scale = 1.5
+    gt = V[foot] + scale * (V - V[foot])
+    return Case(
+        name=name, vertices=V, triangles=F, landmarks=landmarks, targets=gt[landmarks].copy(),
+        fixed=np.array([foot], dtype=np.int64), settings={"beta": 0.0}, ground_truth=gt,
+        paper_row=dict(PAPER_TABLE1["bunny"], note="paper mesh 2503 V; paper row has 9 landmarks"),
+        description=(f"Fig. 17c uniform growth: libigl bunny.off, left front foot vertex {foot} "
+                     f"fixed, {'+'.join(ears)} tip(s) {landmarks.tolist()} moved to the 1.5x "
+                     f"uniform scale about the foot; ground truth = that scaled mesh; beta = 0."),
+    )
+
+
+def _sphere():
+    V, F = icosphere(3, 1.0)
+    axes = [int(np.argmax(V[:, 0])), int(np.argmin(V[:, 0])), int(np.argmax(V[:, 1])),
+            int(np.argmin(V[:, 1])), int(np.argmax(V[:, 2])), int(np.argmin(V[:, 2]))]
+    landmarks = np.array(axes, dtype=np.int64)
+    targets = V[landmarks] * np.array([1.5, 1.0, 1.0])     # x extremes to ±1.5, others stay
+    return Case(
+        name="sphere", vertices=V, triangles=F, landmarks=landmarks, targets=targets,
+        fixed=np.zeros(0, dtype=np.int64), settings={}, ground_truth=None,
+        paper_row=dict(PAPER_TABLE1["sphere"]),
+        description=("icosphere s=3 r=1 (642 V / 1280 F); 6 landmarks = the axis vertices "
+                     "(±1,0,0),(0,±1,0),(0,0,±1); targets: x ones to (±1.5,0,0) (ellipsoid "
+                     "1.5:1:1), the 4 others held in place; no fixed vertices (exercises the "
+                     "rigid-mode handling, DESIGN §6)."),
+    )
+
+
+def _squarespike():
+    V, F = grid_plate(21)
+    n = 21
+    i, j = np.arange(n * n) % n, np.arange(n * n) // n
+    fixed = np.flatnonzero((i == 0) | (j == 0) | (i == n - 1) | (j == n - 1))
+    center = (n // 2) * n + n // 2
+    landmarks = np.array([center], dtype=np.int64)
+    targets = V[landmarks] + np.array([0.0, 0.0, 0.3])
+    return Case(
+        name="squarespike", vertices=V, triangles=F, landmarks=landmarks, targets=targets,
+        fixed=fixed, settings={}, ground_truth=None, paper_row=dict(PAPER_TABLE1["squarespike"]),
+        description=("21x21 flat plate on [0,1]^2 (441 V / 800 F, union-jack split); the 80 "
+                     "boundary vertices fixed, center vertex 220 pulled +0.3 along z."),
+    )
+
+
+def _tube():
+    rings, segments = 55, 32
+    V, F = open_tube(rings, segments, length=4.0, radius=0.5)
+    ring = lambda r: np.arange(r * segments, (r + 1) * segments, dtype=np.int64)  # noqa: E731
+    fixed = np.concatenate([ring(0), ring(rings - 1)])
+    landmarks = ring(rings // 2)
+    targets = V[landmarks] + np.array([0.0, 0.0, 1.5])
+    return Case(
+        name="tube", vertices=V, triangles=F, landmarks=landmarks, targets=targets, fixed=fixed,
+        settings={"beta": 0.0}, ground_truth=None, paper_row=dict(PAPER_TABLE1["arch"]),
+        description=("Fig. 8 arch: open tube along x (length 4, radius 0.5, 55 rings x 32 = "
+                     "1760 V / 3456 F); both end rings fixed (64), the middle ring (x = 0, 32 "
+                     "landmarks) lifted +1.5 along z, so the tube must grow ~25% in length to "
+                     "arch; beta = 0."),
+    )
+
+
+_BUILDERS = {
+    "squarespike": _squarespike,
+    "sphere": _sphere,
+    "tube": _tube,
+    "bunny_grow": lambda: _bunny("bunny_grow", ["left_ear"]),
+    "bunny_grow2": lambda: _bunny("bunny_grow2", ["left_ear", "right_ear"]),
+    "cylinder": lambda: _botsch_sorkine("cylinder"),
+    "cactus": lambda: _botsch_sorkine("cactus"),
+    "bar": lambda: _botsch_sorkine("bar"),
+    "plane": lambda: _botsch_sorkine("plane"),
+}
+
+#: All case names, smallest first.
+CASES = tuple(_BUILDERS)
+#: A subset that runs in well under a minute per case.
+QUICK = ("squarespike", "sphere", "bunny_grow")
+
+
+def get_case(name):
+    """Build the named case (fresh arrays every call; mesh files are parsed once per process)."""
+    try:
+        builder = _BUILDERS[name]
+    except KeyError:
+        raise KeyError(f"unknown case {name!r}; known: {', '.join(CASES)}") from None
+    case = builder()
+    case.landmarks = np.asarray(case.landmarks, dtype=np.int64)
+    case.fixed = np.asarray(case.fixed, dtype=np.int64)
+    case.targets = np.asarray(case.targets, dtype=np.float64).reshape(-1, 3)
+    return case

@@ -1,0 +1,134 @@
+"""The benchmark cases build, match the paper's counts where promised, and parse the
+Botsch-Sorkine .sel/.def files correctly."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))   # repository root -> `import bench`
+
+from bench import cases as C  # noqa: E402
+from bench import metrics as M  # noqa: E402
+
+needs_meshes = pytest.mark.skipif(not (C.mesh_dir() / "SOURCES.md").is_file(),
+                                  reason=f"shared meshes not found at {C.mesh_dir()}")
+
+
+def _check_case(case):
+    n = len(case.vertices)
+    assert case.vertices.shape == (n, 3) and case.vertices.dtype == np.float64
+    assert case.triangles.ndim == 2 and case.triangles.shape[1] == 3
+    assert case.triangles.min() >= 0 and case.triangles.max() < n
+    assert case.targets.shape == (len(case.landmarks), 3)
+    assert len(np.unique(case.landmarks)) == len(case.landmarks)
+    assert len(np.intersect1d(case.landmarks, case.fixed)) == 0
+    assert np.all(np.isfinite(case.targets))
+    if case.ground_truth is not None:
+        assert case.ground_truth.shape == case.vertices.shape
+        assert np.allclose(case.ground_truth[case.landmarks], case.targets)
+        assert np.allclose(case.ground_truth[case.fixed], case.vertices[case.fixed])
+    # consistently oriented: no directed edge twice
+    t = case.triangles
+    d = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
+    assert len(np.unique(d, axis=0)) == len(d)
+
+
+@pytest.mark.parametrize("name", ["squarespike", "sphere", "tube"])
+def test_generated_cases(name):
+    case = C.get_case(name)
+    _check_case(case)
+    again = C.get_case(name)                                   # deterministic
+    assert np.array_equal(case.vertices, again.vertices)
+    assert np.array_equal(case.triangles, again.triangles)
+    assert M.self_intersections(case.vertices, case.triangles) == 0
+
+
+def test_squarespike_matches_paper_counts():
+    c = C.get_case("squarespike")
+    assert (c.n_vertices, c.n_triangles) == (441, 800) == (c.paper_row["n_vertices"], c.paper_row["n_triangles"])
+    assert len(c.fixed) == 80 and c.landmarks.tolist() == [220]
+    assert np.allclose(c.vertices[220], [0.5, 0.5, 0]) and np.allclose(c.targets[0], [0.5, 0.5, 0.3])
+    assert np.all(np.cross(c.vertices[c.triangles[:, 1]] - c.vertices[c.triangles[:, 0]],
+                           c.vertices[c.triangles[:, 2]] - c.vertices[c.triangles[:, 0]])[:, 2] > 0)
+
+
+def test_sphere_matches_paper_counts():
+    c = C.get_case("sphere")
+    assert (c.n_vertices, c.n_triangles, len(c.landmarks)) == (642, 1280, 6)
+    assert np.allclose(np.linalg.norm(c.vertices, axis=1), 1.0)
+    assert np.allclose(np.abs(c.vertices[c.landmarks]).sum(1), 1.0)      # axis points
+    assert np.allclose(np.abs(c.targets).max(0), [1.5, 1.0, 1.0])
+    assert M.volume(c.vertices, c.triangles) > 0 and M.is_closed(c.triangles)
+
+
+def test_tube_setup():
+    c = C.get_case("tube")
+    assert (c.n_vertices, c.n_triangles, len(c.fixed), len(c.landmarks)) == (1760, 3456, 64, 32)
+    assert np.allclose(c.vertices[c.landmarks, 0], 0.0)
+    assert np.allclose(np.abs(c.vertices[c.fixed, 0]), 2.0)
+    assert np.allclose(c.targets - c.vertices[c.landmarks], [0, 0, 1.5])
+    b = M.boundary_vertices(c.triangles, c.n_vertices)
+    assert b.sum() == 64 and np.all(b[c.fixed])
+
+
+@needs_meshes
+@pytest.mark.parametrize("name,counts", [
+    ("cylinder", (4802, 9600, 241, 241)), ("cactus", (5261, 10518, 418, 446)),
+    ("bar", (6084, 12106, 580, 382)), ("plane", (40401, 80000, 1608, 1809))])
+def test_botsch_sorkine_cases(name, counts):
+    c = C.get_case(name)
+    _check_case(c)
+    assert (c.n_vertices, c.n_triangles, len(c.landmarks), len(c.fixed)) == counts
+    status = C.read_sel(C.mesh_dir() / f"botsch_sorkine_2008/{name}.sel", c.n_vertices)
+    assert np.array_equal(np.flatnonzero(status == 0), c.fixed)
+    assert np.array_equal(np.flatnonzero(status == 2), c.landmarks)
+    T = C.read_def(C.mesh_dir() / f"botsch_sorkine_2008/{name}.def")
+    assert np.allclose(c.targets, c.vertices[c.landmarks] @ T[:3, :3].T + T[:3, 3])
+    # the handle transforms are rigid (rotation + translation) in this benchmark
+    assert np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-4)
+    if c.paper_row is not None:      # Table 1 counts anchors as landmarks too
+        assert (c.paper_row["n_vertices"], c.paper_row["n_triangles"]) == counts[:2]
+        assert c.paper_row["n_landmarks"] == counts[2] + counts[3]
+
+
+def test_sel_def_parsing_robust(tmp_path):
+    sel = tmp_path / "x.sel"
+    sel.write_text("# per vertex status\n# 4 vertices\n0\n 1 \n\n2\n1 # trailing comment\n")
+    assert C.read_sel(sel).tolist() == [0, 1, 2, 1]
+    with pytest.raises(ValueError):
+        C.read_sel(sel, n_vertices=5)
+    sel.write_text("0\n3\n")
+    with pytest.raises(ValueError):
+        C.read_sel(sel)
+    d = tmp_path / "x.def"
+    d.write_text("# 4x4 handle transformation matrix\n1 0 0 2\n0 1 0 0\n0 0 1 0\n0 0 0 1\n")
+    assert np.allclose(C.read_def(d)[:3, 3], [2, 0, 0])
+    d.write_text("1 0 0\n")
+    with pytest.raises(ValueError):
+        C.read_def(d)
+
+
+@needs_meshes
+@pytest.mark.parametrize("name,ears", [("bunny_grow", 1), ("bunny_grow2", 2)])
+def test_bunny_grow(name, ears):
+    c = C.get_case(name)
+    _check_case(c)
+    assert c.settings == {"beta": 0.0}
+    assert c.fixed.tolist() == [3295]                              # left front foot (sole)
+    assert c.landmarks.tolist() == [1271, 1207][:ears]              # left ear tip, right ear tip
+    foot = c.vertices[c.fixed[0]]
+    assert np.allclose(c.ground_truth, foot + 1.5 * (c.vertices - foot))
+    V = c.vertices
+    # picks are where they should be: foot near the bottom front, ears near the top
+    lo, hi = V.min(0), V.max(0)
+    assert V[3295, 1] < lo[1] + 0.02 * (hi - lo)[1] and V[3295, 2] > 0.0
+    assert V[1271, 1] == hi[1] and V[1207, 1] > lo[1] + 0.95 * (hi - lo)[1]
+    assert M.relative_volume_change(V, c.ground_truth, c.triangles) == pytest.approx(1.5 ** 3 - 1)
+
+
+def test_registry():
+    assert set(C.QUICK) <= set(C.CASES)
+    with pytest.raises(KeyError):
+        C.get_case("nope")
