@@ -570,7 +570,10 @@ def check_landmarks(n_vertices, landmarks, targets, fixed=(), weights=None, refe
             f"no landmarks: {fx.size} fixed vertices but no landmark to move", vertices=np.unique(fx)
         )
     k = lm.size
-    tg = np.asarray(targets, dtype=np.float64) if not _is_empty(targets) else np.zeros((0, 3))
+    try:
+        tg = np.asarray(targets, dtype=np.float64) if not _is_empty(targets) else np.zeros((0, 3))
+    except (TypeError, ValueError):
+        raise LandmarkError(f"targets must be a ({k}, 3) array of numbers") from None
     if tg.shape == (3,) and k == 1:
         tg = tg.reshape(1, 3)
     if tg.shape != (k, 3):
@@ -578,7 +581,10 @@ def check_landmarks(n_vertices, landmarks, targets, fixed=(), weights=None, refe
     if weights is None:
         w = np.ones(k, dtype=np.float64)
     else:
-        w = np.asarray(weights, dtype=np.float64)
+        try:
+            w = np.asarray(weights, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise LandmarkError(f"weights must be a ({k},) array of numbers") from None
         if w.ndim == 0:
             w = np.full(k, float(w))
         if w.shape != (k,):

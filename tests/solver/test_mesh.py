@@ -542,3 +542,12 @@ def test_check_referenced_with_topology():
         check_referenced(topo, [4, 0, 3])
     # fixed vertices may be unreferenced
     check_landmarks(5, [1], [[0, 0, 0]], fixed=[4], referenced=topo.referenced)
+
+
+def test_check_landmarks_non_numeric():
+    with pytest.raises(LandmarkError, match="targets must be"):
+        check_landmarks(10, [1], [["a", "b", "c"]])
+    with pytest.raises(LandmarkError, match="weights must be"):
+        check_landmarks(10, [1], [[0, 0, 0]], weights=["x"])
+    with pytest.raises(LandmarkError, match="integer"):
+        check_landmarks(10, [None], [[0, 0, 0]])

@@ -1,0 +1,93 @@
+"""End-to-end: the real ``python -m plastic_deform.solver solve`` in a subprocess."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from plastic_deform.solver.mesh import read_mesh, write_obj
+
+SOLVER_DIR = Path(__file__).resolve().parents[2] / "solver"
+pytestmark = pytest.mark.skipif(
+    not (SOLVER_DIR / "api.py").is_file(), reason="solver/api.py (the solver API) not written yet"
+)
+
+REPORT_KEYS = {"iterations", "landmark_error_diag100", "total_seconds", "backend", "converged", "cancelled"}
+ITERATION_KEYS = {"index", "objective", "landmark_rms", "landmark_max", "step", "seconds"}
+
+
+def quad_grid(n):
+    """n x n quads on the unit square, (n+1)^2 vertices, row-major in x."""
+    x, y = np.meshgrid(np.linspace(0, 1, n + 1), np.linspace(0, 1, n + 1), indexing="ij")
+    v = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], 1)
+    quads = [[i * (n + 1) + j, (i + 1) * (n + 1) + j, (i + 1) * (n + 1) + j + 1, i * (n + 1) + j + 1]
+             for i in range(n) for j in range(n)]
+    return v, quads
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "plastic_deform.solver", "solve", *map(str, args)],
+                          capture_output=True, text=True, timeout=300)
+
+
+@pytest.fixture
+def grid_case(tmp_path):
+    n = 6
+    v, quads = quad_grid(n)
+    mesh = tmp_path / "grid.obj"
+    write_obj(mesh, v, quads)
+    corner = (n + 1) ** 2 - 1  # (1, 1, 0)
+    fixed = list(range(n + 1))  # the x = 0 edge is clamped
+    lm = tmp_path / "lm.json"
+    lm.write_text(json.dumps({"landmarks": [{"vertex": corner, "target": [1.0, 1.0, 0.15]}],
+                              "fixed": fixed, "settings": {"max_iters": 3}}))
+    return dict(dir=tmp_path, v=v, quads=quads, mesh=mesh, lm=lm, corner=corner, fixed=fixed)
+
+
+def test_solve_grid(grid_case):
+    c = grid_case
+    out, report = c["dir"] / "out.obj", c["dir"] / "report.json"
+    proc = run_cli(c["mesh"], c["lm"], "-o", out, "--report", report, "--backend", "python")
+    assert proc.returncode == 0, proc.stderr
+    iter_lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("iter ")]
+    rep = json.loads(report.read_text())
+    assert REPORT_KEYS <= set(rep), sorted(rep)
+    assert 1 <= len(rep["iterations"]) <= 3 + 1
+    assert all(ITERATION_KEYS <= set(it) for it in rep["iterations"])
+    assert len(iter_lines) >= 1
+    # same faces, line for line; same vertex count; anchors stay, the corner moves up
+    face_lines = lambda p: [ln for ln in p.read_text().splitlines() if ln.startswith("f ")]
+    assert face_lines(out) == face_lines(c["mesh"])
+    v2, polys2 = read_mesh(out)
+    assert v2.shape == c["v"].shape and [p.tolist() for p in polys2] == c["quads"]
+    np.testing.assert_allclose(v2[c["fixed"]], c["v"][c["fixed"]], atol=1e-9)
+    assert v2[c["corner"], 2] > 0.01
+    assert np.isfinite(v2).all()
+
+
+def test_nan_target_exit_2(grid_case):
+    c = grid_case
+    c["lm"].write_text('{"landmarks": [{"vertex": 3, "target": [NaN, 0, 0]}], "fixed": [0]}')
+    out, report = c["dir"] / "out.obj", c["dir"] / "report.json"
+    proc = run_cli(c["mesh"], c["lm"], "-o", out, "--report", report)
+    assert proc.returncode == 2
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "non-finite" in lines[0], proc.stderr
+    assert not out.exists() and not report.exists()
+
+
+def test_bad_mesh_exit_2(grid_case):
+    """A mesh error found by solve() itself (inconsistent orientation): one line, nothing written."""
+    c = grid_case
+    v, quads = c["v"], [list(q) for q in c["quads"]]
+    quads[4] = quads[4][::-1]  # flip one quad
+    write_obj(c["mesh"], v, quads)
+    out = c["dir"] / "out.obj"
+    proc = run_cli(c["mesh"], c["lm"], "-o", out)
+    assert proc.returncode == 2
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "orientation" in lines[0], proc.stderr
+    assert not out.exists()
