@@ -1,0 +1,320 @@
+"""Blender <-> numpy: gather a solve problem from a mesh object and its Empties, write the result.
+
+Everything here runs on the main thread. A ``Problem`` holds only numpy arrays and plain values,
+so the worker thread can solve it without touching bpy.
+"""
+
+import hashlib
+from dataclasses import dataclass
+
+import bpy
+import numpy as np
+
+from ..solver import PlasticState, SolverError
+
+STATE = "plastic_deform_state"  # mesh ID property: (m, 6) plastic state, flattened
+STATE_TRIS = "plastic_deform_tris"  # fingerprint of the loop triangles the state belongs to
+STRETCH = "Plastic Stretch"  # face color attribute: red grows, blue shrinks, white unchanged
+
+
+class PlasticError(Exception):
+    """A problem the artist can fix; the message says what and how."""
+
+
+@dataclass
+class Problem:
+    name: str
+    uid: int  # session_uid: survives undo, tells a renamed-then-reused name apart
+    vertices: np.ndarray  # (n, 3) base (Basis) coordinates, object space
+    triangles: np.ndarray  # (m, 3) loop triangles
+    polygons: np.ndarray  # (m,) polygon of each loop triangle
+    landmarks: np.ndarray  # (k,) vertex indices
+    targets: np.ndarray  # (k, 3) Empty positions, object space
+    weights: np.ndarray  # (k,)
+    fixed: np.ndarray  # anchor vertex indices
+    empties: list  # Empty names, parallel to landmarks
+    settings: object  # solver Settings
+    warm_start: object  # PlasticState or None
+    topology: str
+    diag: float  # bounding-box diagonal, object space
+    scale: float  # object -> world length factor
+    key_name: str
+    new_key: bool
+
+    def error_text(self, rms):
+        """A landmark distance in scene units and in % of the mesh size."""
+        return f"{rms * self.scale:.4g} ({100.0 * rms / self.diag:.2f}% of size)"
+
+
+def mesh_for(context):
+    """The mesh object the panel and operators work on: the active mesh, or the mesh of the
+    active landmark Empty."""
+    obj = context.object
+    if obj is not None and obj.type == 'EMPTY':
+        obj = obj.plastic_landmark.target
+    return obj if obj is not None and obj.type == 'MESH' else None
+
+
+def base_coords(mesh):
+    """Basis shape-key coordinates if there are shape keys, else the mesh vertices; never the
+    modifier result."""
+    src = mesh.shape_keys.reference_key.data if mesh.shape_keys else mesh.vertices
+    co = np.empty(len(src) * 3, np.float32)
+    src.foreach_get("co", co)
+    return co.reshape(-1, 3).astype(np.float64)
+
+
+def triangles(mesh):
+    mesh.calc_loop_triangles()
+    tris = np.empty(len(mesh.loop_triangles) * 3, np.int32)
+    mesh.loop_triangles.foreach_get("vertices", tris)
+    polys = np.empty(len(mesh.loop_triangles), np.int32)
+    mesh.loop_triangles.foreach_get("polygon_index", polys)
+    return tris.reshape(-1, 3), polys
+
+
+def _digest(*arrays):
+    h = hashlib.blake2b(digest_size=12)
+    for a in arrays:
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+def topology(mesh):
+    """Fingerprint of vertex count and polygon connectivity (not coordinates: sculpting keeps
+    landmark bindings valid, adding or deleting geometry does not)."""
+    loops = np.empty(len(mesh.loops), np.int32)
+    mesh.loops.foreach_get("vertex_index", loops)
+    sizes = np.empty(len(mesh.polygons), np.int32)
+    mesh.polygons.foreach_get("loop_total", sizes)
+    return _digest(np.array([len(mesh.vertices)]), loops, sizes)
+
+
+def landmark_empties(obj):
+    """Empties bound to ``obj`` that are in a scene, sorted by name."""
+    return sorted((o for o in bpy.data.objects if o.type == 'EMPTY'
+                   and o.plastic_landmark.target == obj and o.users_scene), key=lambda o: o.name)
+
+
+def matrix(obj):
+    return np.array(obj.matrix_world, dtype=np.float64)
+
+
+def _check_transform(obj, what):
+    m = matrix(obj)
+    if not np.isfinite(m).all():
+        raise PlasticError(f"{what} '{obj.name}' has an invalid transform (NaN or infinite "
+                           "values). Clear its location, rotation and scale.")
+    return m
+
+
+def to_object(obj, world):
+    """World points (k, 3) into ``obj``'s space (handles rotation, non-uniform scale, parents)."""
+    inv = np.linalg.inv(matrix(obj))
+    return world @ inv[:3, :3].T + inv[:3, 3]
+
+
+def anchor_vertices(obj):
+    name = obj.plastic_deform.anchor_group
+    if not name:
+        return np.zeros(0, np.int64)
+    group = obj.vertex_groups.get(name)
+    if group is None:
+        raise PlasticError(f"Anchor vertex group '{name}' no longer exists on '{obj.name}'. "
+                           "Pick another one or clear the field.")
+    gi = group.index
+    return np.array([v.index for v in obj.data.vertices
+                     if any(g.group == gi and g.weight > 0.5 for g in v.groups)], np.int64)
+
+
+def _update_depsgraph():
+    layer = getattr(bpy.context, "view_layer", None)
+    if layer is not None:
+        layer.update()  # matrix_world of moved Empties is only fresh after an update
+
+
+def gather(obj, **overrides):
+    """Copy everything the solver needs out of Blender. Raises PlasticError with an artist-facing
+    message when the object cannot be solved."""
+    if obj is None or obj.type != 'MESH':
+        raise PlasticError("Select a mesh object to solve.")
+    mesh = obj.data
+    if mesh.is_editmode:
+        raise PlasticError(f"'{obj.name}' is in Edit Mode. Leave Edit Mode (Tab) to solve.")
+    _update_depsgraph()
+    m = _check_transform(obj, "Object")
+    if abs(np.linalg.det(m[:3, :3])) < 1e-12:
+        raise PlasticError(f"Object '{obj.name}' has zero scale on some axis. Apply or fix its scale.")
+
+    verts = base_coords(mesh)
+    tris, polys = triangles(mesh)
+    if len(tris) == 0:
+        raise PlasticError(f"'{obj.name}' has no faces. Plastic Deform needs a surface.")
+    topo = topology(mesh)
+    n = len(verts)
+
+    fixed = set(anchor_vertices(obj).tolist())
+    pulls = {}  # vertex -> (empty, world position)
+    for e in landmark_empties(obj):
+        lm = e.plastic_landmark
+        if lm.vertex < 0 or lm.vertex >= n or lm.topology != topo:
+            raise PlasticError(
+                f"The mesh was edited after '{e.name}' was bound (vertex {lm.vertex} no longer "
+                "matches). Use Rebind Landmarks, or delete and re-add it.")
+        world = _check_transform(e, "Empty")[:3, 3]
+        if lm.anchor:
+            fixed.add(lm.vertex)
+        elif lm.vertex in pulls:
+            raise PlasticError(f"'{pulls[lm.vertex][0].name}' and '{e.name}' are bound to the same "
+                               f"vertex {lm.vertex}. Delete one of them.")
+        else:
+            pulls[lm.vertex] = (e, world, lm.weight)
+    for v in fixed:
+        pulls.pop(v, None)  # an anchored vertex is held, not pulled
+    if not pulls:
+        raise PlasticError(f"'{obj.name}' has no landmarks to pull. Select vertices in Edit Mode "
+                           "and use Add Landmarks, then move the Empties (anchors alone move nothing).")
+
+    order = sorted(pulls)
+    targets = to_object(obj, np.array([pulls[v][1] for v in order]))
+    settings = obj.plastic_deform
+    lo, hi = verts.min(axis=0), verts.max(axis=0)
+    return Problem(
+        name=obj.name, uid=obj.session_uid, vertices=verts, triangles=tris, polygons=polys,
+        landmarks=np.array(order, np.int64), targets=targets,
+        weights=np.array([pulls[v][2] for v in order], np.float64),
+        fixed=np.array(sorted(fixed), np.int64), empties=[pulls[v][0].name for v in order],
+        settings=settings.solver_settings(**overrides),
+        warm_start=saved_state(mesh, tris) if settings.warm_start else None,
+        topology=topo, diag=float(np.linalg.norm(hi - lo)) or 1.0,
+        scale=float(abs(np.linalg.det(m[:3, :3])) ** (1.0 / 3.0)),
+        key_name=settings.key_name or "Plastic Deform", new_key=settings.new_key)
+
+
+def saved_state(mesh, tris):
+    """The plastic state of the last solve, if it belongs to these triangles."""
+    if STATE not in mesh or mesh.get(STATE_TRIS) != _digest(tris):
+        return None
+    return PlasticState.from_array(np.array(mesh[STATE], np.float64).reshape(-1, 6))
+
+
+def find(problem):
+    """Re-fetch the solved object on the main thread; refuse when it changed under the solve."""
+    obj = bpy.data.objects.get(problem.name)
+    if obj is None or obj.session_uid != problem.uid or obj.type != 'MESH':
+        raise PlasticError(f"'{problem.name}' was renamed or deleted during the solve; "
+                           "the result was not written.")
+    if obj.data.is_editmode:
+        raise PlasticError(f"'{problem.name}' is in Edit Mode; the result was not written. "
+                           "Leave Edit Mode and solve again.")
+    if topology(obj.data) != problem.topology or not np.array_equal(
+            base_coords(obj.data), problem.vertices):
+        raise PlasticError(f"'{problem.name}' was edited during the solve; the result was not "
+                           "written. Solve again.")
+    return obj
+
+
+def write(problem, result):
+    """Write ``result`` as a shape key relative to Basis and keep its plastic state on the mesh.
+    Returns the key name."""
+    obj = find(problem)
+    mesh = obj.data
+    if mesh.shape_keys is None:
+        obj.shape_key_add(name="Basis", from_mix=False)
+    keys = mesh.shape_keys
+    key = None if problem.new_key else keys.key_blocks.get(problem.key_name)
+    if key is None or key == keys.reference_key:
+        key = obj.shape_key_add(name=problem.key_name, from_mix=False)
+    key.relative_key = keys.reference_key
+    key.data.foreach_set("co", np.asarray(result.vertices, np.float32).ravel())
+    key.value = 1.0
+    obj.active_shape_key_index = keys.key_blocks.find(key.name)
+
+    state = np.asarray(result.plastic.as_array(), np.float64)
+    mesh[STATE] = state.ravel()
+    mesh[STATE_TRIS] = _digest(problem.triangles)
+    _write_stretch(mesh, problem.polygons, state)
+    mesh.update()
+    return key.name
+
+
+def _write_stretch(mesh, polys, state):
+    """Face colors from the area change of the plastic stretch U = [[s0, s1], [s1, s2]]:
+    log2(det U) mapped red (growth) / white / blue (shrink), saturating at 2x."""
+    area = np.maximum(state[:, 0] * state[:, 2] - state[:, 1] ** 2, 1e-12)
+    tri = np.log2(area)
+    count = np.bincount(polys, minlength=len(mesh.polygons))
+    t = np.clip(np.bincount(polys, tri, len(mesh.polygons)) / np.maximum(count, 1), -1.0, 1.0)
+    rgba = np.ones((len(t), 4), np.float32)
+    rgba[:, 0] -= np.maximum(-t, 0)
+    rgba[:, 1] -= np.abs(t)
+    rgba[:, 2] -= np.maximum(t, 0)
+    attr = mesh.attributes.get(STRETCH)
+    if attr is not None and (attr.domain != 'FACE' or attr.data_type != 'FLOAT_COLOR'):
+        mesh.attributes.remove(attr)
+        attr = None
+    if attr is None:
+        attr = mesh.attributes.new(STRETCH, 'FLOAT_COLOR', 'FACE')
+    attr.data.foreach_set("color", rgba.ravel())
+
+
+def explain(obj, problem, err):
+    """Turn a SolverError into an artist message, selecting the offending elements on the mesh
+    (or the offending Empties)."""
+    if not isinstance(err, SolverError):
+        return PlasticError(f"Solver failed: {err}")
+    elements = err.elements
+    if obj is None or obj.type != 'MESH' or obj.data.is_editmode:
+        return PlasticError(str(err))
+    mesh = obj.data
+    if "landmarks" in elements:
+        names = [problem.empties[i] for i in np.ravel(elements["landmarks"]) if i < len(problem.empties)]
+        for name in names:
+            bpy.data.objects[name].select_set(True)
+        return PlasticError(f"{err} Landmarks: {', '.join(names)} (selected).")
+    kind, count = _select(mesh, problem, elements)
+    if not count:
+        return PlasticError(str(err))
+    text = str(err)
+    if kind == "edges" and "manifold" in text.lower():
+        text = (f"Mesh has {count} non-manifold edges (selected). "
+                "Plastic Deform needs a manifold surface.")
+    elif kind == "triangles" and ("area" in text.lower() or "degenerate" in text.lower()):
+        text = (f"Mesh has {count} zero-area faces (selected). Dissolve or merge them "
+                "(Mesh > Clean Up > Degenerate Dissolve).")
+    else:
+        text = f"{text} ({count} {kind} selected)"
+    return PlasticError(text)
+
+
+def _select(mesh, problem, elements):
+    """Select the offending edges / faces / vertices in the mesh data (Tab shows them)."""
+    nv, ne, nf = len(mesh.vertices), len(mesh.edges), len(mesh.polygons)
+    vsel, fsel = np.zeros(nv, bool), np.zeros(nf, bool)
+    ev = np.empty(ne * 2, np.int32)
+    mesh.edges.foreach_get("vertices", ev)
+    ev = np.sort(ev.reshape(-1, 2), axis=1)
+    if "edges" in elements:
+        pairs = np.sort(np.asarray(elements["edges"]).reshape(-1, 2), axis=1)
+        wanted = set(map(tuple, pairs.tolist()))
+        esel = np.array([p in wanted for p in map(tuple, ev.tolist())], bool)
+        vsel[ev[esel].ravel()] = True
+        kind, count = "edges", len(pairs)
+    elif "triangles" in elements:
+        t = np.asarray(elements["triangles"]).ravel()
+        t = t[(t >= 0) & (t < len(problem.polygons))]
+        fsel[problem.polygons[t]] = True
+        vsel[problem.triangles[t].ravel()] = True
+        esel = vsel[ev].all(axis=1)
+        kind, count = "triangles", len(t)
+    elif "vertices" in elements:
+        v = np.asarray(elements["vertices"]).ravel()
+        vsel[v[(v >= 0) & (v < nv)]] = True
+        esel = np.zeros(ne, bool)
+        kind, count = "vertices", len(v)
+    else:
+        return None, 0
+    mesh.vertices.foreach_set("select", vsel)
+    mesh.edges.foreach_set("select", esel)
+    mesh.polygons.foreach_set("select", fsel)
+    return kind, count

@@ -1,0 +1,131 @@
+"""Data stored in the .blend: per-mesh solve settings and the landmark binding of each Empty.
+
+Both are PropertyGroups on ``bpy.types.Object``, so they survive save/reload, renaming and undo.
+"""
+
+import dataclasses
+
+import bpy
+from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty,
+                       IntProperty, PointerProperty, StringProperty)
+
+from ..solver import Settings
+
+DEFAULTS = {f.name: f.default for f in dataclasses.fields(Settings)}
+SOLVER_FIELDS = ("alpha", "beta", "thickness", "max_iters", "tolerance", "backend")
+
+
+def _is_mesh(_self, obj):
+    return obj.type == 'MESH'
+
+
+def _select_active(self, context):
+    """Clicking a row of the landmark list selects that Empty (and makes it active, ready to grab)."""
+    objs = bpy.data.objects
+    if not (0 <= self.active_index < len(objs)) or context.mode != 'OBJECT':
+        return
+    empty = objs[self.active_index]
+    if empty.name not in context.view_layer.objects:
+        return
+    for o in context.selected_objects:
+        o.select_set(False)
+    empty.select_set(True)
+    context.view_layer.objects.active = empty
+
+
+class Landmark(bpy.types.PropertyGroup):
+    """Binds an Empty to one vertex of a mesh object: the solver pulls that vertex to the Empty."""
+
+    target: PointerProperty(
+        type=bpy.types.Object, poll=_is_mesh, name="Mesh",
+        description="Mesh object whose vertex this Empty pulls")
+    vertex: IntProperty(name="Vertex", default=-1, min=-1, description="Index of the bound vertex")
+    rest: FloatVectorProperty(
+        name="Rest Position", size=3, subtype='TRANSLATION',
+        description="Position of the bound vertex in the mesh's own space when it was bound")
+    topology: StringProperty(
+        name="Topology", description="Fingerprint of the mesh topology when bound: "
+        "vertex indices are only meaningful while it matches")
+    anchor: BoolProperty(
+        name="Anchor", description="Hold this vertex fixed at its rest position instead of "
+        "pulling it toward the Empty")
+    weight: FloatProperty(
+        name="Weight", default=1.0, min=0.0, soft_max=10.0,
+        description="How strongly this landmark pulls compared to the others")
+
+
+class MeshSettings(bpy.types.PropertyGroup):
+    """Solve settings of one mesh object (defaults come from the solver's Settings)."""
+
+    alpha: FloatProperty(
+        name="Smoothness", default=DEFAULTS["alpha"], min=0.0, soft_max=100.0, precision=4,
+        description="How evenly stretch and bending spread over the surface. Higher spreads the "
+        "change smoothly over the whole shape; lower lets it concentrate near the landmarks")
+    beta: FloatProperty(
+        name="Shape Bias", default=DEFAULTS["beta"], min=0.0, soft_max=10.0, precision=4,
+        description="Pull toward the input shape. Higher keeps more of the original form "
+        "but may leave landmarks short of their targets")
+    thickness: FloatProperty(
+        name="Thickness", default=DEFAULTS["thickness"], min=1e-6, soft_max=0.2, precision=4,
+        description="Shell thickness as a fraction of the mesh size (bounding-box diagonal). "
+        "Thicker resists bending, so the surface keeps its curvature and stretches instead; "
+        "thinner bends and folds more easily")
+    max_iters: IntProperty(
+        name="Iterations", default=DEFAULTS["max_iters"], min=1, soft_max=200,
+        description="Upper limit on solver iterations. Each one moves the landmarks closer "
+        "to their targets; fewer is faster but may stop short")
+    tolerance: FloatProperty(
+        name="Tolerance", default=DEFAULTS["tolerance"], min=0.0, precision=6, step=0.01,
+        description="Stop early once an iteration improves the result by less than this "
+        "(relative); larger stops sooner with a rougher fit")
+    backend: EnumProperty(
+        name="Backend", default=DEFAULTS["backend"],
+        items=[('auto', "Auto", "libigl when installed, else plain Python"),
+               ('python', "Python", "numpy/scipy only"),
+               ('igl', "libigl", "Use libigl for the geometry kernels")],
+        description="Implementation of the geometry kernels; the result is the same")
+    key_name: StringProperty(
+        name="Shape Key", default="Plastic Deform",
+        description="Shape key that receives the result (relative to Basis)")
+    new_key: BoolProperty(
+        name="New Key per Solve",
+        description="Write every solve to a new shape key (Plastic Deform.001, ...) instead of "
+        "overwriting the last one")
+    warm_start: BoolProperty(
+        name="Continue from Last Solve", default=True,
+        description="Start from the plastic state of the previous solve, so small landmark "
+        "edits solve quickly and continue the same deformation")
+    anchor_group: StringProperty(
+        name="Anchor Group",
+        description="Vertex group whose vertices are held fixed (weight above 0.5)")
+    active_index: IntProperty(name="Active Landmark", default=-1, update=_select_active)
+    collection: PointerProperty(
+        type=bpy.types.Collection, name="Landmarks",
+        description="Collection that holds this mesh's landmark Empties")
+
+    def solver_settings(self, **overrides):
+        values = {name: _clean(getattr(self, name)) for name in SOLVER_FIELDS}
+        values.update(overrides)
+        return dataclasses.replace(Settings(), **values)
+
+
+def _clean(value):
+    """Float properties are float32: 0.01 reads back as 0.009999999776; give the solver 0.01."""
+    return float(f"{value:.7g}") if isinstance(value, float) else value
+
+
+CLASSES = (Landmark, MeshSettings)
+
+
+def register():
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+    bpy.types.Object.plastic_deform = PointerProperty(type=MeshSettings)
+    bpy.types.Object.plastic_landmark = PointerProperty(type=Landmark)
+
+
+def unregister():
+    del bpy.types.Object.plastic_landmark
+    del bpy.types.Object.plastic_deform
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)
