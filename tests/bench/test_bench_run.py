@@ -1,0 +1,91 @@
+"""bench/run.py and bench/summarize.py end to end with a fake solver module (no real solve)."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT))
+
+FAKE = '''
+import dataclasses, time
+import numpy as np
+
+@dataclasses.dataclass
+class Settings:
+    alpha: float = 1.0
+    beta: float = 0.01
+    max_iters: int = 20
+    backend: str = "auto"
+
+@dataclasses.dataclass
+class Iteration:
+    index: int
+    objective: float
+    landmark_rms: float
+    landmark_max: float
+    step: float
+    seconds: float
+
+class Result:
+    pass
+
+def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, progress=None):
+    x = np.array(vertices, float)
+    its = []
+    for k in range(1, 4):
+        x[landmarks] += (targets - x[landmarks]) * 0.5
+        d = np.linalg.norm(x[landmarks] - targets, axis=1)
+        it = Iteration(k, float((d ** 2).sum()), float(np.sqrt((d ** 2).mean())), float(d.max()), 1.0, 0.01)
+        its.append(it)
+        if progress:
+            progress(it, x)
+    r = Result()
+    r.vertices, r.iterations, r.converged, r.total_seconds = x, its, True, 0.03
+    r.backend, r.landmark_error_diag100 = "fake", 0.0
+    r.timings = {"assembly": 0.01, "solves": 0.02}
+    return r
+'''
+
+
+def test_run_quick_subset_with_fake_solver(tmp_path):
+    (tmp_path / "fake_solver_api.py").write_text(FAKE)
+    out = tmp_path / "results"
+    env = dict(os.environ, BENCH_SOLVER_MODULE="fake_solver_api",
+               PYTHONPATH=os.pathsep.join([str(tmp_path), str(ROOT)]))
+    cmd = [sys.executable, str(ROOT / "bench" / "run.py"), "--cases", "squarespike,sphere",
+           "--backend", "python", "--out", str(out), "--set", "max_iters=3"]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "squarespike: it 3" in proc.stderr                 # progress bar lines
+    d = json.loads((out / "squarespike.json").read_text())
+    assert d["status"] == "ok" and d["iterations"] == 3 and d["backend"] == "fake"
+    assert d["settings"]["max_iters"] == 3 and d["settings"]["backend"] == "python"
+    assert (d["n_vertices"], d["n_triangles"], d["n_landmarks"]) == (441, 800, 1)
+    assert abs(d["seconds_per_iteration"] - 0.01) < 1e-12
+    assert abs(d["ratio_seconds_per_iteration_to_paper"] - 0.01 / 0.7) < 1e-12
+    # landmark moved 7/8 of 0.3 -> error 0.3/8 on a diag-sqrt(2) plate, scaled to 100
+    assert abs(d["landmark_error_diag100"]["max"] - 100 * 0.3 / 8 / 2 ** 0.5) < 1e-9
+    assert d["peak_memory_mb"] > 10 and d["timings"] == {"assembly": 0.01, "solves": 0.02}
+    assert d["metrics"]["self_intersections"] == 0 and "curvature_change" in d["metrics"]
+    assert d["machine"]["numpy"] and d["paper_row"]["seconds_per_iteration"] == 0.7
+    s = json.loads((out / "sphere.json").read_text())
+    assert "relative_volume_change" in s["metrics"]            # closed mesh
+    summary = (out / "SUMMARY.md").read_text()
+    assert "| squarespike | 441 / 800 |" in summary and "Timing breakdown" in summary
+
+
+def test_run_records_solver_errors(tmp_path):
+    (tmp_path / "fake_solver_api.py").write_text(FAKE.replace("x = np.array(vertices, float)",
+                                                              "raise RuntimeError('boom')"))
+    out = tmp_path / "results"
+    env = dict(os.environ, BENCH_SOLVER_MODULE="fake_solver_api",
+               PYTHONPATH=os.pathsep.join([str(tmp_path), str(ROOT)]))
+    cmd = [sys.executable, str(ROOT / "bench" / "run.py"), "--cases", "squarespike", "--out", str(out)]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1
+    d = json.loads((out / "squarespike.json").read_text())
+    assert d["status"] == "error" and "boom" in d["error"]
+    assert "**error**" in (out / "SUMMARY.md").read_text()
