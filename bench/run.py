@@ -144,6 +144,15 @@ def _iteration_dict(it):
     return {k: getattr(it, k, None) for k in keys}
 
 
+def _to_diag100(it, factor):
+    """Add ``landmark_max_diag100`` / ``landmark_rms_diag100`` (the solver reports mesh units)."""
+    for k in ("landmark_max", "landmark_rms"):
+        v = it.get(k)
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            it[k + "_diag100"] = v * factor
+    return it
+
+
 def _make_settings(Settings, values):
     """Settings(**values); names Settings does not know are reported, not silently dropped."""
     if dataclasses.is_dataclass(Settings):
@@ -187,13 +196,14 @@ def run_case(name, backend="auto", overrides=None, progress_stream=None, save_ve
     rest = case.vertices
     start_lm = M.landmark_error_diag100(rest, case.landmarks, case.targets, rest)
     out["initial_landmark_error_diag100"] = {"max": start_lm[0], "rms": start_lm[1]}
+    to_d100 = 100.0 / M.bbox_diagonal(rest)
     baseline_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     t0 = time.perf_counter()
 
     def progress(iteration=None, *args, **kwargs):
         if progress_stream is None:
             return
-        it = _iteration_dict(iteration) if iteration is not None else {}
+        it = _to_diag100(_iteration_dict(iteration) if iteration is not None else {}, to_d100)
         it["elapsed"] = time.perf_counter() - t0
         progress_stream.write(PROGRESS_TAG + json.dumps(_jsonable(it)) + "\n")
         progress_stream.flush()
@@ -204,7 +214,8 @@ def run_case(name, backend="auto", overrides=None, progress_stream=None, save_ve
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
     x = np.asarray(result.vertices, dtype=np.float64)
-    history = [_iteration_dict(it) for it in (getattr(result, "iterations", None) or [])]
+    history = [_to_diag100(_iteration_dict(it), to_d100)
+               for it in (getattr(result, "iterations", None) or [])]
     indices = [h.get("index") for h in history if isinstance(h.get("index"), (int, np.integer))]
     # a record with index 0 is the initial state, not a Gauss-Newton step
     n_iter = int(max(indices)) if indices and min(indices) == 0 else len(history)
@@ -339,8 +350,10 @@ def run_in_subprocess(name, args, bar):
                     it = json.loads(line[len(PROGRESS_TAG):])
                 except json.JSONDecodeError:
                     continue
-                bar.show(f"{name}: it {it.get('index', '?')} lm max {_fmt(it.get('landmark_max'))}"
-                         f" rms {_fmt(it.get('landmark_rms'))} step {_fmt(it.get('step'))}"
+                bar.show(f"{name}: it {it.get('index', '?')} lm max"
+                         f" {_fmt(it.get('landmark_max_diag100'))} rms"
+                         f" {_fmt(it.get('landmark_rms_diag100'))} (diag 100) step"
+                         f" {_fmt(it.get('step'))}"
                          f" {it.get('elapsed', 0):.1f}s")
             else:
                 tail.append(line.rstrip("\n"))
