@@ -102,7 +102,7 @@ def matrix(obj):
 
 def _check_transform(obj, what):
     m = matrix(obj)
-    if not np.isfinite(m).all():
+    if not (np.abs(m) < 1e30).all():  # Blender clamps inf to FLT_MAX; NaN fails this too
         raise PlasticError(f"{what} '{obj.name}' has an invalid transform (NaN or infinite "
                            "values). Clear its location, rotation and scale.")
     return m

@@ -68,7 +68,7 @@ class Job:
         p = self.problem
         if result.cancelled:
             self._end("cancelled", 'WARNING', f"Solve of '{p.name}' cancelled after "
-                      f"{result.iterations} iterations; the mesh is unchanged.")
+                      f"{steps(result)} iterations; the mesh is unchanged.")
             return
         try:
             self.key = data.write(p, result)
@@ -102,9 +102,14 @@ def solve_problem(problem, progress=None, cancel=None):
                  warm_start=p.warm_start, weights=p.weights)
 
 
+def steps(result):
+    """Gauss-Newton iterations taken (the history starts with index 0, the starting state)."""
+    return result.iterations[-1].index if result.iterations else 0
+
+
 def summary(problem, result, key):
     err = getattr(result, "landmark_error_diag100", None)
-    text = f"'{problem.name}': wrote shape key '{key}' after {result.iterations} iterations"
+    text = f"'{problem.name}': wrote shape key '{key}' after {steps(result)} iterations"
     if err is not None:
         text += f", landmark error {err * problem.diag * problem.scale / 100.0:.4g} ({err:.2f}% of size)"
     text += f", {result.total_seconds:.1f} s"

@@ -58,18 +58,19 @@ class MeshSettings(bpy.types.PropertyGroup):
     """Solve settings of one mesh object (defaults come from the solver's Settings)."""
 
     alpha: FloatProperty(
-        name="Smoothness", default=DEFAULTS["alpha"], min=0.0, soft_max=100.0, precision=4,
-        description="How evenly stretch and bending spread over the surface. Higher spreads the "
-        "change smoothly over the whole shape; lower lets it concentrate near the landmarks")
+        name="Smoothness", default=DEFAULTS["alpha"], min=0.0, soft_max=10.0, precision=5,
+        description="How evenly stretch and bending spread over the surface. Higher gives a "
+        "broader, smoother deformation but reaches the landmarks less exactly; lower keeps the "
+        "change local to the landmarks and can crease")
     beta: FloatProperty(
-        name="Shape Bias", default=DEFAULTS["beta"], min=0.0, soft_max=10.0, precision=4,
-        description="Pull toward the input shape. Higher keeps more of the original form "
-        "but may leave landmarks short of their targets")
+        name="Shape Bias", default=DEFAULTS["beta"], min=0.0, soft_max=1.0, precision=5,
+        description="Pull toward the input shape. 0 lets parts grow or shrink freely; higher "
+        "keeps more of the original proportions but may leave landmarks short of their targets")
     thickness: FloatProperty(
         name="Thickness", default=DEFAULTS["thickness"], min=1e-6, soft_max=0.2, precision=4,
         description="Shell thickness as a fraction of the mesh size (bounding-box diagonal). "
-        "Thicker resists bending, so the surface keeps its curvature and stretches instead; "
-        "thinner bends and folds more easily")
+        "Thicker resists bending, so the surface keeps its curvature and smooths out; thinner "
+        "follows the landmarks' stretch more exactly and bends more easily")
     max_iters: IntProperty(
         name="Iterations", default=DEFAULTS["max_iters"], min=1, soft_max=200,
         description="Upper limit on solver iterations. Each one moves the landmarks closer "
@@ -106,7 +107,7 @@ class MeshSettings(bpy.types.PropertyGroup):
     def solver_settings(self, **overrides):
         values = {name: _clean(getattr(self, name)) for name in SOLVER_FIELDS}
         values.update(overrides)
-        return dataclasses.replace(Settings(), **values)
+        return Settings().replace(**values)
 
 
 def _clean(value):

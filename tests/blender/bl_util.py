@@ -8,7 +8,7 @@ from mathutils import Vector
 from plastic_deform.operators import data
 
 
-def make_sphere(subdivisions=2, name="Ball", **kw):
+def make_sphere(subdivisions=3, name="Ball", **kw):
     bpy.ops.mesh.primitive_ico_sphere_add(subdivisions=subdivisions, radius=1.0, **kw)
     obj = bpy.context.object
     obj.name = name
