@@ -64,7 +64,7 @@ def first_form(x, faces):
 def first_form_hessian(g):
     """sum_c g_c ∇²alpha_c for per-face weights g (m, 3): (m, 9, 9)."""
     H3 = np.einsum("mc,cij->mij", g, _ALPHA_HESS)
-    return np.einsum("mij,ab->miajb", H3, np.eye(3)).reshape(len(g), 9, 9)
+    return (H3[:, :, None, :, None] * np.eye(3)[None, None, :, None, :]).reshape(len(g), 9, 9)
 
 
 def _normal_jacobians(a, b, c):
@@ -133,9 +133,9 @@ class SecondForm:
             Hm = (-(q[:, :, None] * n[:, None, :] + n[:, :, None] * q[:, None, :])
                   - nq[:, None, None] * np.eye(3)
                   + 3 * nq[:, None, None] * n[:, :, None] * n[:, None, :]) / length[:, None, None] ** 2
-            cross_term = np.einsum("ki,mkl,mlj->mij", Jq, P, Jm)
+            cross_term = Jq.T @ (P @ Jm)
             H = cross_term + cross_term.transpose(0, 2, 1)
-            H += np.einsum("mki,mkl,mlj->mij", Jm, Hm, Jm)
+            H += np.swapaxes(Jm, 1, 2) @ (Hm @ Jm)
             # v·∇²N terms: own face on (x0, x1, x2), neighbor on (x_{e+2}, x_{e+1}, o_e)
             H[:, :9, :9] += _triple_hessian(v)
             Hu = _triple_hessian(v * inner[:, None]).reshape(m, 3, 3, 3, 3)

@@ -157,16 +157,16 @@ class Shell:
         m = len(self.faces)
         JII = self._II_jacobian(second)
         g = np.zeros((m, 18))
-        g[:, :9] = np.einsum("mc,mci->mi", mat.g_alpha, Ja)
-        g += np.einsum("me,mei->mi", mat.g_II, JII)
+        g[:, :9] = (mat.g_alpha[:, None, :] @ Ja)[:, 0]
+        g += (mat.g_II[:, None, :] @ JII)[:, 0]
         out = {"energy": mat.W.sum()}
         g = self._rotate_local(g[:, :, None], (0,))[:, :, 0]
         out["gradient"] = np.bincount(self.local_dof[self.local_dof >= 0], weights=g[self.local_dof >= 0],
                                       minlength=self.dofs.n_free)
         if hessian:
             K = np.zeros((m, 18, 18))
-            K[:, :9, :9] = np.einsum("mci,mcd,mdj->mij", Ja, mat.H_alpha, Ja) + first_form_hessian(mat.g_alpha)
-            K += np.einsum("mei,mef,mfj->mij", JII, mat.H_II, JII)
+            K[:, :9, :9] = np.swapaxes(Ja, 1, 2) @ (mat.H_alpha @ Ja) + first_form_hessian(mat.g_alpha)
+            K += np.swapaxes(JII, 1, 2) @ (mat.H_II @ JII)
             for e in range(3):
                 s = self._II_slots[e]
                 K[:, s[:, None], s] += mat.g_II[:, e, None, None] * second.hess[:, e]
@@ -178,11 +178,11 @@ class Shell:
             dga_da, dgb_da, dgb_db = mat.mixed()
             da = mat_to_sym(plastic.dabar)                     # (m, 15, 3)
             db = mat_to_sym(plastic.dbbar)
-            dga = np.einsum("mcd,mjd->mcj", dga_da, da)        # (m, 3, 15)
-            dgb = np.einsum("med,mjd->mej", dgb_da, da) + np.einsum("med,mjd->mej", dgb_db, db)
+            dga = dga_da @ np.swapaxes(da, 1, 2)               # (m, 3, 15)
+            dgb = dgb_da @ np.swapaxes(da, 1, 2) + dgb_db @ np.swapaxes(db, 1, 2)
             Bl = np.zeros((m, 18, N_LOCAL))
-            Bl[:, :9] = np.einsum("mci,mcj->mij", Ja, dga)
-            Bl += np.einsum("mei,mej->mij", JII, dgb)
+            Bl[:, :9] = np.swapaxes(Ja, 1, 2) @ dga
+            Bl += np.swapaxes(JII, 1, 2) @ dgb
             Bl = self._rotate_local(Bl, (0,))
             out["B"] = self.B_pattern.assemble(Bl.reshape(m, -1).ravel())
         return out

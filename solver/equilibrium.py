@@ -1,0 +1,242 @@
+"""Static equilibrium x̃(p) = argmin_x E_e(x; p) with anchors held fixed (paper Eq. 16; DESIGN §6).
+
+Newton with an Armijo backtracking line search on the reduced DoFs. Anchors are eliminated, not
+penalized. Where the anchors of a connected component leave rigid motions free (none, one, or
+collinear anchors), :func:`rigid_gauge` pins exactly the remaining modes with a few coordinates of
+gauge vertices in rotated frames; the outer problem gets the matching rigid DoFs (:class:`Rigid`).
+"""
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from .backend import SingularMatrix
+from .forms import face_normals
+from .linalg import cross, normalize, rodrigues, skew
+
+
+@dataclass(frozen=True)
+class Rigid:
+    """Rigid DoFs of one component: ``x ↦ Q (x − origin) + origin + t``.
+
+    ``rotation_basis`` (3, r) spans the free rotation axes, ``translation_basis`` (3, s) the free
+    translations. The motion itself, a pair ``(Q, t)``, is part of the solver state.
+    """
+    vertices: np.ndarray
+    origin: np.ndarray
+    rotation_basis: np.ndarray
+    translation_basis: np.ndarray
+
+    @property
+    def size(self):
+        return self.rotation_basis.shape[1] + self.translation_basis.shape[1]
+
+    def apply(self, x, motion):
+        Q, t = motion
+        return (x - self.origin) @ Q.T + self.origin + t
+
+    def jacobian(self, x, motion):
+        """d apply(x) / d(δω, δt) for a motion composed on the left: (k, 3, size)."""
+        moved = (x - self.origin) @ motion[0].T
+        Jr = -skew(moved) @ self.rotation_basis
+        Jt = np.broadcast_to(self.translation_basis, (len(moved),) + self.translation_basis.shape)
+        return np.concatenate([Jr, Jt], axis=2)
+
+    def update(self, motion, delta):
+        r = self.rotation_basis.shape[1]
+        Q, t = motion
+        return rodrigues(self.rotation_basis @ delta[:r]) @ Q, t + self.translation_basis @ delta[r:]
+
+    def fit(self, points, targets, weights):
+        """Best motion of ``points`` onto ``targets`` within the free modes (shape matching).
+
+        Rotations the points do not determine (fewer than two independent directions) stay at
+        the identity or the minimal rotation, never an arbitrary one.
+        """
+        w = weights / weights.sum()
+        translate = self.translation_basis.shape[1] == 3
+        cp, ct = (w @ points, w @ targets) if translate else (self.origin, self.origin)
+        P, T = points - cp, targets - ct
+        r = self.rotation_basis.shape[1]
+        Q = np.eye(3)
+        if r == 3:
+            H = (P * w[:, None]).T @ T
+            U, sv, Vt = np.linalg.svd(H)
+            if sv[1] > 1e-9 * max(sv[0], 1e-300):
+                D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+                Q = Vt.T @ D @ U.T
+            elif sv[0] > 0:
+                Q = _minimal_rotation(U[:, 0], Vt[0])
+        elif r == 1:
+            a = self.rotation_basis[:, 0]
+            Pp, Tp = P - np.outer(P @ a, a), T - np.outer(T @ a, a)
+            angle = np.arctan2((w * (cross(Pp, Tp) @ a)).sum(), (w * (Pp * Tp).sum(1)).sum())
+            Q = rodrigues(a * angle)
+        t = ct - (Q @ (cp - self.origin) + self.origin) if translate else np.zeros(3)
+        return Q, t
+
+
+def _minimal_rotation(u, v):
+    """Rotation taking unit vector u to unit vector v about u x v."""
+    axis = np.cross(u, v)
+    s, c = np.linalg.norm(axis), float(np.clip(u @ v, -1, 1))
+    if s < 1e-12:
+        return np.eye(3)
+    return rodrigues(axis / s * np.arctan2(s, c))
+
+
+def _frame(u, v):
+    """Orthonormal frame with first axis u and second axis in span(u, v)."""
+    a = normalize(u)
+    b = normalize(v - (v @ a) * a)
+    return np.stack([a, b, np.cross(a, b)], axis=1)
+
+
+def rigid_gauge(X, vertices, anchors, tol=1e-6):
+    """Gauge pins and rigid DoFs for one component.
+
+    Returns ``(pins, rigid)``: ``pins`` maps a vertex to ``(frame (3, 3), fixed_axes (3,) bool)``;
+    ``rigid`` is a :class:`Rigid` or None when the anchors already pin every rigid mode.
+    """
+    P = X[vertices]
+    scale = np.ptp(P, axis=0).max() or 1.0
+    A = X[anchors]
+    rank = 0
+    if len(anchors):
+        sv = np.linalg.svd(A - A.mean(0), compute_uv=False)
+        rank = 1 + int((sv > tol * scale).sum())                # points, line, plane
+    if rank >= 3:
+        return {}, None
+
+    def farthest(from_pts_dist):
+        return vertices[int(np.argmax(from_pts_dist))]
+
+    pins = {}
+    if rank == 2:                                                # collinear anchors: spin about the line
+        o = A[0]
+        axis = normalize((A - A.mean(0))[np.argmax(np.linalg.norm(A - A.mean(0), axis=1))])
+        off = (P - o) - np.outer((P - o) @ axis, axis)
+        c = farthest(np.linalg.norm(off, axis=1))
+        pins[c] = (_frame(axis, X[c] - o), np.array([False, False, True]))
+        return pins, Rigid(vertices, o, axis[:, None], np.zeros((3, 0)))
+    if rank == 1:
+        a = anchors[0]
+        translations = np.zeros((3, 0))
+    else:
+        a = vertices[int(np.argmin(np.linalg.norm(P - P.mean(0), axis=1)))]
+        pins[a] = (np.eye(3), np.array([True, True, True]))
+        translations = np.eye(3)
+    o = X[a]
+    b = farthest(np.linalg.norm(P - o, axis=1))
+    u = normalize(X[b] - o)
+    off = (P - o) - np.outer((P - o) @ u, u)
+    c = farthest(np.linalg.norm(off, axis=1))
+    frame = _frame(u, X[c] - o)
+    pins[b] = (frame, np.array([False, True, True]))
+    pins[c] = (frame, np.array([False, False, True]))
+    return pins, Rigid(vertices, o.copy(), np.eye(3), translations)
+
+
+class NewtonFailure(RuntimeError):
+    pass
+
+
+@dataclass
+class EquilibriumResult:
+    x: np.ndarray
+    converged: bool
+    iterations: int
+    factor: object = None          # factor of the exact K at x (when available)
+    derivs: dict = None            # derivatives at x
+
+
+class Equilibrium:
+    """Newton solver for x̃(p) on a :class:`~.shell.Shell`."""
+
+    def __init__(self, shell, backend, timings, xtol=1e-9, max_iters=40):
+        self.shell, self.backend, self.timings = shell, backend, timings
+        self.xtol, self.max_iters = xtol, max_iters
+
+    def _derivatives(self, x, plastic, **kw):
+        t0 = time.perf_counter()
+        d = self.shell.derivatives(x, plastic, **kw)
+        self.timings.add("assembly", t0)
+        return d
+
+    def _factor(self, K):
+        t0 = time.perf_counter()
+        try:
+            return self.backend.factor(K)
+        finally:
+            self.timings.add("factorization", t0)
+            self.timings.count("factorization")
+
+    def _valid(self, x_new, x_old):
+        """Reject steps that collapse or flip a triangle (DESIGN §6)."""
+        faces = self.shell.faces
+        N_new, N_old = face_normals(x_new, faces), face_normals(x_old, faces)
+        area_ratio = np.linalg.norm(N_new, axis=1) / np.linalg.norm(N_old, axis=1)
+        return bool(np.all((N_new * N_old).sum(1) > 0) and np.all(area_ratio > 1e-3))
+
+    def solve(self, x0, plastic, max_iters=None, cancel=None, need_sensitivity=True):
+        """Minimize from x0. Returns an :class:`EquilibriumResult`; the factor and B are for the
+        final x when ``need_sensitivity`` (one extra assembly when the last step was not tiny)."""
+        shell, dofs = self.shell, self.shell.dofs
+        x = x0
+        max_iters = self.max_iters if max_iters is None else max_iters
+        converged = False
+        d = None
+        it = 0
+        for it in range(1, max_iters + 1):
+            if cancel is not None and cancel():
+                break
+            self.timings.count("newton")
+            d = self._derivatives(x, plastic, hessian=True)
+            g = d["gradient"]
+            dx, _ = self._direction(x, plastic, d)
+            if np.abs(dx).max() < self.xtol:
+                x = dofs.add(x, dx)
+                converged = True
+                break
+            slope = g @ dx
+            step, E0 = 1.0, d["energy"]
+            accepted = False
+            t0 = time.perf_counter()
+            for _ in range(30):
+                x_new = dofs.add(x, dx, step)
+                if self._valid(x_new, x):
+                    E = shell.energy(x_new, plastic)
+                    # Roundoff allowance: near the minimum E is flat to machine precision.
+                    if E <= E0 + 1e-4 * step * slope + 1e-13 * abs(E0):
+                        accepted = True
+                        break
+                step *= 0.5
+            self.timings.add("line_search", t0)
+            if not accepted:
+                break
+            x = x_new
+        result = EquilibriumResult(x, converged, it)
+        if need_sensitivity and converged:
+            # K, B and the factor at the final x: the sensitivity solve needs the exact K.
+            d = self._derivatives(x, plastic, hessian=True, mixed=True)
+            result.derivs = d
+            result.factor = self._factor(d["K"])
+        return result
+
+    def _direction(self, x, plastic, d):
+        """Newton direction on the exact K; PSD-projected K when that is singular or not a descent."""
+        g = d["gradient"]
+        try:
+            factor = self._factor(d["K"])
+            dx = -factor.solve(g)
+            if g @ dx < 0:
+                return dx, factor
+        except SingularMatrix:
+            pass
+        self.timings.count("projected_newton")
+        Kp = self._derivatives(x, plastic, hessian=True, project=True)["K"]
+        shift = 1e-8 * abs(Kp.diagonal()).max()
+        factor = self._factor(Kp + shift * sp.identity(Kp.shape[0], format="csr"))
+        return -factor.solve(g), factor
