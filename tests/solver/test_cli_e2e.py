@@ -40,7 +40,7 @@ def grid_case(tmp_path):
     mesh = tmp_path / "grid.obj"
     write_obj(mesh, v, quads)
     corner = (n + 1) ** 2 - 1  # (1, 1, 0)
-    fixed = list(range(n + 1))  # the x = 0 edge is clamped
+    fixed = list(range(2 * (n + 1)))  # two columns clamped: no rigid rotation reaches the target
     lm = tmp_path / "lm.json"
     lm.write_text(json.dumps({"landmarks": [{"vertex": corner, "target": [1.0, 1.0, 0.15]}],
                               "fixed": fixed, "settings": {"max_iters": 3}}))
@@ -55,16 +55,19 @@ def test_solve_grid(grid_case):
     iter_lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("iter ")]
     rep = json.loads(report.read_text())
     assert REPORT_KEYS <= set(rep), sorted(rep)
-    assert 1 <= len(rep["iterations"]) <= 3 + 1
-    assert all(ITERATION_KEYS <= set(it) for it in rep["iterations"])
-    assert len(iter_lines) >= 1
+    its = rep["iterations"]
+    assert 2 <= len(its) <= 3 + 1  # index 0 is the start, --max-iters 3 from the JSON settings
+    assert all(ITERATION_KEYS <= set(it) for it in its)
+    assert len(iter_lines) == len(its)
+    assert its[-1]["landmark_rms"] < 0.5 * its[0]["landmark_rms"]
+    assert rep["backend"] == "python" and rep["settings"]["max_iters"] == 3
     # same faces, line for line; same vertex count; anchors stay, the corner moves up
     face_lines = lambda p: [ln for ln in p.read_text().splitlines() if ln.startswith("f ")]
     assert face_lines(out) == face_lines(c["mesh"])
     v2, polys2 = read_mesh(out)
     assert v2.shape == c["v"].shape and [p.tolist() for p in polys2] == c["quads"]
     np.testing.assert_allclose(v2[c["fixed"]], c["v"][c["fixed"]], atol=1e-9)
-    assert v2[c["corner"], 2] > 0.01
+    assert v2[c["corner"], 2] > 0.1  # bent up towards z = 0.15
     assert np.isfinite(v2).all()
 
 
@@ -91,3 +94,18 @@ def test_bad_mesh_exit_2(grid_case):
     lines = proc.stderr.splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and "orientation" in lines[0], proc.stderr
     assert not out.exists()
+
+
+def test_settings_against_real_api():
+    from plastic_deform.solver import Settings
+    from plastic_deform.solver import cli
+
+    flags = {"alpha": 2.0, "beta": None, "thickness": 0.02, "max_iters": 5, "backend": "python"}
+    s = cli.make_settings(Settings, {"beta": 0, "poisson": 0.25, "alpha": 7.0}, flags)
+    assert (s.alpha, s.beta, s.thickness, s.max_iters, s.backend, s.poisson) == (2.0, 0, 0.02, 5, "python", 0.25)
+    for name in cli.FLAG_SETTINGS.values():  # every command-line flag maps to a real setting
+        assert name in Settings.field_names()
+    with pytest.raises(cli.InputError, match="unknown setting 'h'"):
+        cli.make_settings(Settings, {"h": 0.01}, {})
+    with pytest.raises(cli.InputError, match="setting 'prealign' must be a bool"):
+        cli.make_settings(Settings, {"prealign": 1}, {})
