@@ -77,10 +77,9 @@ class PLASTIC_DEFORM_PT_main(_Panel, bpy.types.Panel):
             return
         box = layout.box()
         cap = job.problem.settings.max_iters
-        it = job.history[-1] if job.history else None
-        done = it["index"] + 1 if it else 0
-        box.progress(factor=min(done / cap, 1.0), type='BAR',
-                     text=f"Iteration {done} / {cap}" if it else "Starting...")
+        it = job.history[-1] if job.history else None  # index 0 is the starting state
+        box.progress(factor=min(it["index"] / cap, 1.0) if it else 0.0, type='BAR',
+                     text=f"Iteration {it['index']} / {cap}" if it else "Starting...")
         if it:
             box.label(text=f"Objective {it['objective']:.5g}")
             box.label(text=f"Landmark error {job.problem.error_text(it['landmark_rms'])}")

@@ -28,9 +28,14 @@ if "bpy" not in sys.modules and importlib.util.find_spec("bpy") is None:
 elif not _solver_api():
     collect_ignore_glob = ["test_*.py"]  # until solver/api.py lands: the add-on imports it
 else:
+    import threading
+    import time
+
     import bpy
+    import numpy as np
 
     import plastic_deform
+    from plastic_deform import solver
     from plastic_deform.operators import jobs
 
     @pytest.fixture(scope="session", autouse=True)
@@ -46,3 +51,23 @@ else:
         jobs.stop_all()
         if bpy.context.object is not None and bpy.context.object.mode != 'OBJECT':
             bpy.ops.object.mode_set(mode='OBJECT')
+
+    @pytest.fixture
+    def gated(monkeypatch):
+        """A stand-in solve that reports iteration 0, then waits for cancel: for the threading,
+        queue and cancel mechanics only. Returns the threads it ran on."""
+        calls = []
+
+        def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, *,
+                  progress=None, cancel=None, warm_start=None, weights=None):
+            calls.append(threading.current_thread())
+            it = solver.Iteration(0, 1.0, 0.1, 0.1, 0.0, 0.0)
+            progress(it, vertices)
+            while not cancel.is_set():
+                time.sleep(0.001)
+            return solver.SolveResult(np.array(vertices), solver.PlasticState.identity(len(triangles)),
+                                      [it], False, True, "cancelled", [], 1.0, 0.0, "python",
+                                      settings, {})
+
+        monkeypatch.setattr(solver, "solve", solve)
+        return calls

@@ -1,0 +1,78 @@
+"""The panel draws without error in every state (headless has no regions, so draw() gets a
+recording layout whose calls are checked against UILayout's real RNA signatures)."""
+
+import time
+
+import bpy
+from plastic_deform.operators import jobs
+from plastic_deform.ui import PLASTIC_DEFORM_PT_main, PLASTIC_DEFORM_PT_settings
+
+import bl_util as u
+
+RNA = bpy.types.UILayout.bl_rna.functions
+
+
+class Layout:
+    """Records UILayout calls; fails on a method or keyword UILayout does not have."""
+
+    def __init__(self, log):
+        self.log = log
+
+    def __setattr__(self, name, value):
+        if name != "log":
+            assert name in bpy.types.UILayout.bl_rna.properties, name
+        object.__setattr__(self, name, value)
+
+    def __getattr__(self, name):
+        assert name in RNA, f"UILayout has no {name}()"
+        params = {p.identifier for p in RNA[name].parameters}
+
+        def call(*args, **kw):
+            assert set(kw) <= params, f"{name}() got {set(kw) - params}"
+            self.log.append((name, args, kw))
+            if name == "operator":
+                return type("Props", (), {})()
+            return Layout(self.log)
+
+        return call
+
+
+def _draw(panel_cls):
+    log = []
+    panel = type("P", (), {"layout": Layout(log)})()
+    for name in ("draw", "draw_solve"):
+        if hasattr(panel_cls, name):
+            setattr(panel, name, getattr(panel_cls, name).__get__(panel))
+    panel.draw(bpy.context)
+    return log
+
+
+def _texts(log):
+    return [kw.get("text", "") for _name, _args, kw in log]
+
+
+def test_panel_without_mesh():
+    assert "Select a mesh object" in _texts(_draw(PLASTIC_DEFORM_PT_main))
+
+
+def test_panel_idle_running_and_after(gated):
+    obj = u.make_sphere()
+    obj.plastic_deform.max_iters = 3
+    u.pole_setup(obj)
+    bpy.context.view_layer.objects.active = obj
+    log = _draw(PLASTIC_DEFORM_PT_main)
+    assert ("template_list", ("PLASTIC_DEFORM_UL_landmarks", "", bpy.data, "objects",
+                              obj.plastic_deform, "active_index"), {"rows": 4}) in log
+    assert any(a and a[0] == "plastic_deform.solve" for n, a, kw in log if n == "operator")
+    assert any(n == "prop" for n, a, kw in _draw(PLASTIC_DEFORM_PT_settings))
+
+    job = jobs.start(obj)
+    while not job.history:
+        job.pump()
+        time.sleep(0.001)
+    texts = _texts(_draw(PLASTIC_DEFORM_PT_main))
+    assert any(t.startswith("Iteration 0 / 3") for t in texts)
+    assert any(t.startswith("Landmark error") and "% of size" in t for t in texts)
+    job.stop()
+    texts = _texts(_draw(PLASTIC_DEFORM_PT_main))
+    assert any("stopped" in t or "cancelled" in t for t in texts)
