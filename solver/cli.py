@@ -18,17 +18,23 @@ Contract (DESIGN.md §10)::
   ``n_vertices``, ``n_triangles``, ``n_polygons``.
 - Progress: one line per Gauss-Newton iteration on stderr (``--quiet`` silences it).
 - Exit status: 0 on success; 2 with one line ``error: <message>`` on stderr for bad input
-  (nothing is written); 130 when interrupted. Outputs are written only after a successful
-  solve, each to a temporary file that is then renamed into place.
+  (nothing is written). Outputs are written only after a successful solve, each to a temporary
+  file that is then renamed into place.
+- Ctrl-C during the solve cancels it: the solver stops at the best iterate so far, which is
+  written (report ``"cancelled": true``), and the exit status is 130. A second Ctrl-C aborts at
+  once without writing anything (exit 130).
 """
 
 import argparse
 import dataclasses
 import json
 import math
+import contextlib
 import os
+import signal
 import sys
 import tempfile
+import threading
 
 import numpy as np
 
@@ -352,13 +358,16 @@ def run_solve(args, err=sys.stderr):
         say_header()
         say(format_iteration(iteration))
 
-    kwargs = dict(fixed=np.asarray(fixed, dtype=np.int64), settings=settings, progress=progress)
+    cancel = threading.Event()
+    kwargs = dict(fixed=np.asarray(fixed, dtype=np.int64), settings=settings, progress=progress,
+                  cancel=cancel)
     if weights is not None:
         kwargs["weights"] = np.asarray(weights, dtype=np.float64)
-    result = solve(
-        vertices, triangles, np.asarray(landmarks, dtype=np.int64),
-        np.asarray(targets, dtype=np.float64).reshape(-1, 3), **kwargs,
-    )
+    with _interrupt_cancels(cancel, say):
+        result = solve(
+            vertices, triangles, np.asarray(landmarks, dtype=np.int64),
+            np.asarray(targets, dtype=np.float64).reshape(-1, 3), **kwargs,
+        )
     say_header()
     for message in getattr(result, "messages", None) or ():
         say(f"note: {_one_line(message)}")
@@ -391,12 +400,33 @@ def run_solve(args, err=sys.stderr):
         "converged" if getattr(result, "converged", False) else "not converged")
     reason = getattr(result, "stop_reason", None)
     say(
-        f"{state}{f' ({reason})' if reason else ''} after {n_it} iterations, "
+        f"{state}{f' ({reason})' if reason and reason != state else ''} after {n_it} iterations, "
         f"landmark error {_fmt(getattr(result, 'landmark_error_diag100', float('nan')), '.4g')} "
         f"(bounding-box diagonal 100), {_fmt(getattr(result, 'total_seconds', float('nan')), '.2f')} s; "
         f"wrote {out_path}{f' and {args.report}' if args.report else ''}"
     )
-    return EXIT_OK
+    return EXIT_INTERRUPTED if getattr(result, "cancelled", False) else EXIT_OK
+
+
+@contextlib.contextmanager
+def _interrupt_cancels(event, say):
+    """First SIGINT sets ``event`` (the solver stops at its best iterate); the second raises
+    KeyboardInterrupt. Only in the main thread (signal handlers cannot be set elsewhere)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        if event.is_set():
+            raise KeyboardInterrupt
+        event.set()
+        say("interrupt: stopping at the best iterate so far (Ctrl-C again to abort)")
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def main(argv=None, err=None):

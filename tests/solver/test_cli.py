@@ -7,6 +7,7 @@ command line alone; test_cli_e2e.py runs the real solver in a subprocess.
 import dataclasses
 import io
 import json
+import signal
 import subprocess
 import sys
 
@@ -76,10 +77,11 @@ class FakeResult:
 
 
 class FakeAPI:
-    def __init__(self, raise_error=None, bad_vertices=False):
+    def __init__(self, raise_error=None, bad_vertices=False, interrupts=0):
         self.calls = []
         self.raise_error = raise_error
         self.bad_vertices = bad_vertices
+        self.interrupts = interrupts  # simulated Ctrl-C presses during the first iteration
 
     def solve(self, vertices, triangles, landmarks, targets, fixed=(), settings=None, progress=None,
               cancel=None, warm_start=None, weights=None):
@@ -90,8 +92,13 @@ class FakeAPI:
         out = np.array(vertices, dtype=float)
         out[landmarks] = targets
         its = [FakeIteration(i, 1.0 / (i + 1), 0.1, np.float64(0.2), 1.0, 0.01) for i in range(3)]
-        for it in its:
+        for i, it in enumerate(its):
             progress(it, out)
+            for _ in range(self.interrupts if i == 0 else 0):
+                signal.raise_signal(signal.SIGINT)
+            if cancel is not None and cancel.is_set():
+                return FakeResult(vertices=out, iterations=its[: i + 1], converged=False, cancelled=True,
+                                  stop_reason="cancelled")
         if self.bad_vertices:
             out[0, 0] = np.nan
         return FakeResult(vertices=out, iterations=its)
@@ -332,6 +339,27 @@ def test_interrupt(case, monkeypatch):
     code, err = run(["solve", case["mesh"], case["lm"], "-o", case["out"], "-q"])
     assert code == 130 and err.strip() == "error: interrupted; nothing written"
     assert not case["out"].exists()
+
+
+def test_ctrl_c_cancels_and_writes_best_iterate(case, monkeypatch):
+    api = FakeAPI(interrupts=1)
+    monkeypatch.setattr(cli, "_load_api", api.load)
+    before = signal.getsignal(signal.SIGINT)
+    code, err = run(["solve", case["mesh"], case["lm"], "-o", case["out"], "--report", case["report"]])
+    assert code == 130
+    assert "interrupt: stopping" in err and "cancelled" in err.splitlines()[-1]
+    report = json.loads(case["report"].read_text())
+    assert report["cancelled"] is True and len(report["iterations"]) == 1
+    assert case["out"].exists()
+    assert signal.getsignal(signal.SIGINT) is before  # handler restored
+
+
+def test_second_ctrl_c_aborts(case, monkeypatch):
+    api = FakeAPI(interrupts=2)
+    monkeypatch.setattr(cli, "_load_api", api.load)
+    code, err = run(["solve", case["mesh"], case["lm"], "-o", case["out"], "--report", case["report"]])
+    assert code == 130 and err.splitlines()[-1] == "error: interrupted; nothing written"
+    assert not case["out"].exists() and not case["report"].exists()
 
 
 @pytest.mark.parametrize(

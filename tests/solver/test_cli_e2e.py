@@ -109,3 +109,31 @@ def test_settings_against_real_api():
         cli.make_settings(Settings, {"h": 0.01}, {})
     with pytest.raises(cli.InputError, match="setting 'prealign' must be a bool"):
         cli.make_settings(Settings, {"prealign": 1}, {})
+
+
+def test_ctrl_c_returns_best_iterate(repo_root, tmp_path):
+    """SIGINT after the first iteration: the solve stops, the best iterate is written, exit 130."""
+    import signal
+    import time
+
+    out, report = tmp_path / "out.obj", tmp_path / "report.json"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "plastic_deform.solver", "solve", str(repo_root / "tools/demo/bunny.off"),
+         str(repo_root / "tools/demo/bunny_grow.json"), "-o", str(out), "--report", str(report)],
+        stderr=subprocess.PIPE, text=True)
+    start = time.perf_counter()
+    lines = []
+    for line in proc.stderr:
+        lines.append(line)
+        if line.startswith("iter "):
+            proc.send_signal(signal.SIGINT)
+            break
+    rest = proc.communicate(timeout=120)[1]
+    elapsed = time.perf_counter() - start
+    assert proc.returncode == 130, "".join(lines) + rest
+    assert "interrupt: stopping" in rest
+    rep = json.loads(report.read_text())
+    assert rep["cancelled"] is True and rep["converged"] is False
+    v, polys = read_mesh(out)
+    assert v.shape == (3485, 3) and len(polys) == 6966 and np.isfinite(v).all()
+    assert elapsed < 60
