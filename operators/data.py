@@ -176,6 +176,9 @@ def gather(obj, **overrides):
                            "and use Add Landmarks, then move the Empties (anchors alone move nothing).")
 
     order = sorted(pulls)
+    if not any(pulls[v][2] > 0 for v in order):
+        raise PlasticError(f"Every landmark of '{obj.name}' has weight 0. Give at least one a "
+                           "positive weight.")
     targets = to_object(obj, np.array([pulls[v][1] for v in order]))
     settings = obj.plastic_deform
     lo, hi = verts.min(axis=0), verts.max(axis=0)

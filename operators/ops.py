@@ -27,8 +27,10 @@ def _bind(empty, obj, vertex, rest, topo):
 
 
 def _nearest(verts, points):
-    """Index of the nearest vertex to each point (chunked brute force: fine for a few Empties)."""
-    return np.array([int(np.argmin(((verts - p) ** 2).sum(axis=1))) for p in points], np.int64)
+    """Index of the nearest vertex to each point."""
+    from scipy.spatial import cKDTree
+
+    return cKDTree(verts).query(np.asarray(points, np.float64))[1]
 
 
 def _leave_edit_mode(context, obj):
@@ -237,7 +239,7 @@ class PLASTIC_DEFORM_OT_solve(bpy.types.Operator):
         if event.type == 'ESC' and event.value == 'PRESS':
             self.job.cancel.set()  # the worker returns promptly; the next pump finishes the job
             return {'RUNNING_MODAL'}
-        if event.type != 'TIMER' or event.timer != self.timer:
+        if event.type != 'TIMER':
             return {'PASS_THROUGH'}
         done = self.job.pump()
         for area in context.window.screen.areas:

@@ -15,18 +15,8 @@ if "bpy" not in sys.modules:
     os.environ["BLENDER_USER_RESOURCES"] = tempfile.mkdtemp(prefix="plastic_deform_blender_")
 
 
-def _solver_api():
-    try:
-        from plastic_deform.solver import solve  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
 if "bpy" not in sys.modules and importlib.util.find_spec("bpy") is None:
     collect_ignore_glob = ["test_*.py"]  # no bpy module in this environment (e.g. the numpy 2 venv)
-elif not _solver_api():
-    collect_ignore_glob = ["test_*.py"]  # until solver/api.py lands: the add-on imports it
 else:
     import threading
     import time

@@ -219,3 +219,47 @@ def test_main_thread_stays_responsive():
     if max(gaps) >= 0.1:
         # Known: the solver holds the GIL in long C calls (SuperLU's .U extraction, np.unique).
         pytest.xfail(f"main thread blocked for {max(gaps) * 1000:.0f} ms by the solver")
+
+
+class _Modal:
+    """Stands in for the operator instance: headless Blender never calls modal(), so the tests
+    call PLASTIC_DEFORM_OT_solve.modal with the events the window manager would send."""
+
+    def __init__(self, job):
+        self.job = job
+        self.timer = bpy.context.window_manager.event_timer_add(0.1, window=bpy.context.window)
+        self.reports = []
+
+    def report(self, level, message):
+        self.reports.append((level, message))
+
+    def event(self, kind, value='NOTHING'):
+        ev = type("Event", (), {"type": kind, "value": value})()
+        return bpy.types.PLASTIC_DEFORM_OT_solve.modal(self, bpy.context, ev)
+
+
+def test_modal_escape_cancels(gated):
+    obj = u.make_sphere()
+    _ready(obj)
+    op = _Modal(_started(obj))
+    assert op.event('MOUSEMOVE') == {'PASS_THROUGH'}  # the UI stays usable
+    assert op.event('TIMER') == {'PASS_THROUGH'}
+    assert op.event('ESC', 'PRESS') == {'RUNNING_MODAL'}
+    end = time.perf_counter() + 2
+    while (state := op.event('TIMER')) == {'PASS_THROUGH'}:
+        assert time.perf_counter() < end
+    assert state == {'CANCELLED'}
+    assert op.reports[0][0] == {'WARNING'} and "unchanged" in op.reports[0][1]
+    assert obj.data.shape_keys is None
+
+
+def test_modal_finishes_with_result():
+    obj = u.make_sphere()
+    _ready(obj, max_iters=3)
+    op = _Modal(jobs.start(obj))
+    end = time.perf_counter() + 60
+    while (state := op.event('TIMER')) == {'PASS_THROUGH'}:
+        assert time.perf_counter() < end
+        time.sleep(0.01)
+    assert state == {'FINISHED'}
+    assert op.reports == [({'INFO'}, op.job.message)] and obj.active_shape_key.name == "Plastic Deform"

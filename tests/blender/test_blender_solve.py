@@ -279,3 +279,11 @@ def test_edit_mode_solve_leaves_edit_mode():
     u.select_vertices(obj, [0])
     assert bpy.ops.plastic_deform.solve('EXEC_DEFAULT') == {'FINISHED'}
     assert obj.mode == 'OBJECT' and obj.data.shape_keys is not None
+
+
+def test_all_weights_zero():
+    obj = u.make_sphere()
+    (e,) = u.add_landmarks(obj, [0])
+    e.plastic_landmark.weight = 0.0
+    with pytest.raises(RuntimeError, match="weight 0"):
+        _solve(obj)
