@@ -83,7 +83,8 @@ def summary_markdown(results):
             it += f" ({row['iterations']})"
         cells = [d["case"], f"{d.get('n_vertices')} / {d.get('n_triangles')}",
                  f"{d.get('n_landmarks')} / {d.get('n_fixed')}", _f(d.get("backend")), it,
-                 _f(d.get("converged")), lme, _f(lm.get("rms")), spi, _f(d.get("total_seconds")),
+                 _f(d.get("converged")) + (f" ({d['stop_reason']})" if d.get("stop_reason") else ""),
+                 lme, _f(lm.get("rms")), spi, _f(d.get("total_seconds")),
                  _f(d.get("peak_memory_mb"), ".0f"), _f(dh.get("p99")), _f(dh.get("max")),
                  _f(fc.get("count")),
                  f"{_f(m.get('self_intersections'))} ({_f(m.get('self_intersections_rest'))})",
@@ -93,22 +94,29 @@ def summary_markdown(results):
         if d.get("timings"):
             timing_rows.append((d["case"], d["timings"]))
     if timing_rows:
-        lines += ["", "## Timing breakdown (seconds, from `result.timings`)", ""]
-        keys = sorted({k for _, t in timing_rows for k in t})
-        lines += ["| case | " + " | ".join(keys) + " |", "|" + "---|" * (len(keys) + 1)]
-        for name, t in timing_rows:
-            lines.append(f"| {name} | " + " | ".join(_f(t.get(k)) for k in keys) + " |")
+        allkeys = sorted({k for _, t in timing_rows for k in t})
+        counts = [k for k in allkeys if k.endswith("_count")]
+        secs = [k for k in allkeys if k not in counts]
+        for title, keys in (("Timing breakdown (seconds, from `result.timings`)", secs),
+                            ("Operation counts (from `result.timings`)", counts)):
+            if not keys:
+                continue
+            lines += ["", f"## {title}", ""]
+            lines += ["| case | " + " | ".join(keys) + " |", "|" + "---|" * (len(keys) + 1)]
+            for name, t in timing_rows:
+                lines.append(f"| {name} | " + " | ".join(_f(t.get(k)) for k in keys) + " |")
     lines += ["", "## Peers (DESIGN §11)", "",
               "| case | ARAP (libigl) | Blender Laplacian Deform | ShapeOp |", "|---|---|---|---|"]
     lines += [f"| {a} | {b} | {c} | {e} |" for a, b, c, e in PEERS]
-    machines = {json.dumps(d.get("machine", {}), sort_keys=True) for d in results if d.get("machine")}
+    machines = {json.dumps({k: v for k, v in d["machine"].items() if k != "loadavg_1min"},
+                           sort_keys=True) for d in results if d.get("machine")}
     if machines:
         lines += ["", "## Machine", ""]
         for mj in sorted(machines):
             mi = json.loads(mj)
-            mi.pop("loadavg_1min", None)
             lines.append("- " + ", ".join(f"{k} {v}" for k, v in mi.items()))
-    commits = sorted({(d.get("git") or {}).get("commit", "") for d in results} - {""})
+    commits = sorted({(d.get("git") or {}).get("commit", "") + (" (solver/ modified)" if
+                      (d.get("git") or {}).get("solver_dirty") else "") for d in results} - {""})
     if commits:
         lines += ["", f"Commits: {', '.join(commits)}"]
     return "\n".join(lines) + "\n"
