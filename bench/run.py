@@ -108,6 +108,10 @@ def machine_info():
 
 
 def git_info():
+    """Commit of the checkout (``$BENCH_GIT_COMMIT`` when running from an exported clean tree)."""
+    if os.environ.get("BENCH_GIT_COMMIT"):
+        return {"commit": os.environ["BENCH_GIT_COMMIT"], "solver_dirty": False, "exported": True}
+
     def run(*args):
         try:
             return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True,
