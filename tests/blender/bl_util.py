@@ -1,5 +1,7 @@
 """Scene helpers for the Blender tests (imported by the test modules)."""
 
+from pathlib import Path
+
 import bmesh
 import bpy
 import numpy as np
@@ -7,6 +9,7 @@ from mathutils import Vector
 
 from plastic_deform.operators import data
 
+REPO = Path(__file__).resolve().parents[2]
 
 def make_sphere(subdivisions=3, name="Ball", **kw):
     bpy.ops.mesh.primitive_ico_sphere_add(subdivisions=subdivisions, radius=1.0, **kw)

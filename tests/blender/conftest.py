@@ -28,6 +28,21 @@ else:
     from plastic_deform import solver
     from plastic_deform.operators import jobs
 
+    _status = {}
+
+    def pytest_sessionfinish(session, exitstatus):
+        _status["code"] = int(exitstatus)
+
+    @pytest.hookimpl(trylast=True)
+    def pytest_unconfigure(config):
+        """The bpy 4.2 module segfaults in its C++ exit destructors once an add-on has
+        registered Python callbacks (Blender issues #131922, #148959; fixed in 5.0), turning a
+        green run into exit code 139. Leave with pytest's own status before those run."""
+        if "code" in _status and not bpy.app.binary_path:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(_status["code"])
+
     @pytest.fixture(scope="session", autouse=True)
     def addon():
         plastic_deform.register()
