@@ -282,6 +282,9 @@ def explain(obj, problem, err):
     if kind == "edges" and "manifold" in text.lower():
         text = (f"Mesh has {count} non-manifold edges (selected). "
                 "Plastic Deform needs a manifold surface.")
+    elif kind == "edges" and "orientation" in text.lower():
+        text = (f"Face normals disagree across {count} edges (selected). Recalculate them "
+                "(Mesh > Normals > Recalculate Outside).")
     elif kind == "triangles" and ("area" in text.lower() or "degenerate" in text.lower()):
         text = (f"Mesh has {count} zero-area faces (selected). Dissolve or merge them "
                 "(Mesh > Clean Up > Degenerate Dissolve).")

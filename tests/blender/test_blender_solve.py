@@ -287,3 +287,24 @@ def test_all_weights_zero():
     e.plastic_landmark.weight = 0.0
     with pytest.raises(RuntimeError, match="weight 0"):
         _solve(obj)
+
+
+def test_flipped_face_reports_orientation():
+    obj = u.make_grid(cuts=6)
+    obj.data.polygons[10].flip()
+    (e,) = u.add_landmarks(obj, [0])
+    e.location.z += 0.2
+    with pytest.raises(RuntimeError, match=r"normals disagree across \d+ edges \(selected\)"):
+        _solve(obj)
+    assert any(ed.select for ed in obj.data.edges)
+
+
+def test_solves_base_mesh_not_modifier_result():
+    obj = u.make_sphere()
+    _fast(obj)
+    obj.modifiers.new("Subdiv", 'SUBSURF').levels = 2
+    u.pole_setup(obj)
+    problem = data.gather(obj)
+    assert len(problem.vertices) == len(obj.data.vertices)
+    assert _solve(obj) == {'FINISHED'}
+    assert len(obj.data.shape_keys.key_blocks["Plastic Deform"].data) == len(obj.data.vertices)
