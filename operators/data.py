@@ -154,7 +154,7 @@ def gather(obj, **overrides):
     n = len(verts)
 
     fixed = set(anchor_vertices(obj).tolist())
-    pulls = {}  # vertex -> (empty, world position)
+    pulls = {}  # vertex -> (Empty, world position, weight)
     for e in landmark_empties(obj):
         lm = e.plastic_landmark
         if lm.vertex < 0 or lm.vertex >= n or lm.topology != topo:

@@ -38,8 +38,8 @@ def _leave_edit_mode(context, obj):
         bpy.ops.object.mode_set(mode='OBJECT')
 
 
-def _named(objects, name):
-    obj = objects.get(name)
+def _empty(name):
+    obj = bpy.data.objects.get(name)
     return obj if obj is not None and obj.type == 'EMPTY' else None
 
 
@@ -162,7 +162,7 @@ class PLASTIC_DEFORM_OT_remove_landmark(bpy.types.Operator):
     name: StringProperty(name="Empty")
 
     def execute(self, context):
-        empty = _named(bpy.data.objects, self.name)
+        empty = _empty(self.name)
         if empty is None:
             self.report({'ERROR'}, f"No landmark Empty named '{self.name}'.")
             return {'CANCELLED'}
@@ -185,7 +185,7 @@ class PLASTIC_DEFORM_OT_reset_landmarks(bpy.types.Operator):
 
     def execute(self, context):
         if self.name:
-            empty = _named(bpy.data.objects, self.name)
+            empty = _empty(self.name)
             empties = [empty] if empty is not None and empty.plastic_landmark.target else []
         else:
             empties = data.landmark_empties(data.mesh_for(context))

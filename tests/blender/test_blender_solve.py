@@ -308,3 +308,22 @@ def test_solves_base_mesh_not_modifier_result():
     assert len(problem.vertices) == len(obj.data.vertices)
     assert _solve(obj) == {'FINISHED'}
     assert len(obj.data.shape_keys.key_blocks["Plastic Deform"].data) == len(obj.data.vertices)
+
+
+def test_plastic_state_survives_reload_and_drops_on_topology_change(tmp_path):
+    obj = u.make_sphere()
+    _fast(obj)
+    u.pole_setup(obj)
+    assert _solve(obj) == {'FINISHED'}
+    path = str(tmp_path / "state.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    obj = bpy.data.objects["Ball"]
+    state = data.gather(obj).warm_start
+    assert state is not None and state.as_array().shape == (len(obj.data.loop_triangles), 6)
+    bm = bmesh.new()
+    bm.from_mesh(obj.data)
+    bmesh.ops.subdivide_edges(bm, edges=bm.edges[:3], cuts=1)
+    bm.to_mesh(obj.data)
+    bm.free()
+    assert data.saved_state(obj.data, data.triangles(obj.data)[0]) is None
