@@ -7,11 +7,12 @@
     result.vertices          # (n, 3) deformed Basis coordinates, object space
     result.converged, result.landmark_error_diag100, result.iterations
 
-Runs synchronously on the calling (main) thread, writes the result as a shape key (the object's
-panel settings decide the key name; it becomes the active key) unless ``write_key=False``, and keeps the
-plastic state for the next solve. Keyword settings (alpha, beta, thickness, max_iters, tolerance,
-backend) override the panel's for this call. Raises ``PlasticError`` with an artist-readable
-message on bad input; a cancelled solve returns ``result.cancelled == True`` and writes nothing.
+Runs synchronously on the calling (main) thread. Unless ``write_key=False`` it writes the result
+as a shape key (name from the object's panel settings; it becomes the active key) and keeps the
+plastic state for the next solve. Keyword settings (any ``plastic_deform.solver.Settings`` field:
+alpha, beta, thickness, max_iters, tolerance, backend, ...) override the panel's for this call.
+Raises ``PlasticError`` with an artist-readable message on bad input; a cancelled solve returns
+``result.cancelled == True`` and writes nothing.
 """
 
 from .data import PlasticError, explain, gather, write
@@ -33,7 +34,10 @@ def run(obj, *, write_key=True, verbose=False, progress=None, cancel=None, **set
     ``(problem, result, key or None)``."""
     from ..solver import SolverError
 
-    problem = gather(obj, **settings)
+    try:
+        problem = gather(obj, **settings)
+    except SolverError as err:  # an unknown setting
+        raise PlasticError(str(err)) from err
 
     def report(iteration, vertices):
         if verbose:

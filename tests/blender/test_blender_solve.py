@@ -327,3 +327,10 @@ def test_plastic_state_survives_reload_and_drops_on_topology_change(tmp_path):
     bm.to_mesh(obj.data)
     bm.free()
     assert data.saved_state(obj.data, data.triangles(obj.data)[0]) is None
+
+
+def test_api_rejects_unknown_setting():
+    obj = u.make_sphere()
+    u.pole_setup(obj)
+    with pytest.raises(api.PlasticError, match="unknown settings: smoothness"):
+        api.solve(obj, smoothness=3)
