@@ -76,3 +76,23 @@ def test_panel_idle_running_and_after(gated):
     job.stop()
     texts = _texts(_draw(PLASTIC_DEFORM_PT_main))
     assert any("stopped" in t or "cancelled" in t for t in texts)
+
+
+def test_landmark_list_rows_and_filter():
+    from plastic_deform.ui import PLASTIC_DEFORM_UL_landmarks as UL
+
+    obj = u.make_sphere()
+    other = u.make_sphere(name="Other", location=(3, 0, 0))
+    (e,) = u.add_landmarks(obj, [4])
+    u.add_landmarks(other, [5])
+    e.plastic_landmark.anchor = True
+    bpy.context.view_layer.objects.active = obj
+    fake = type("UL", (), {"bitflag_filter_item": 1 << 30})()  # UILST_FLT_ITEM
+    flags, order = UL.filter_items(fake, bpy.context, bpy.data, "objects")
+    shown = [o.name for o, f in zip(bpy.data.objects, flags) if f]
+    assert shown == [e.name] and order == []
+    log = []
+    UL.draw_item(fake, bpy.context, Layout(log), bpy.data, e, 0, None, "", 0)
+    assert "v4" in _texts(log)
+    ops = {a[0]: kw for n, a, kw in log if n == "operator"}
+    assert set(ops) == {"plastic_deform.reset_landmarks", "plastic_deform.remove_landmark"}
