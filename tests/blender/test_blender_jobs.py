@@ -208,14 +208,20 @@ def test_main_thread_stays_responsive():
     assert len(obj.data.polygons) > 17000
     _ready(obj, max_iters=1)
     job = jobs.start(obj)
-    gaps, last = [], time.perf_counter()
-    while not job.pump():
+    gaps, pumps, last = [], [], time.perf_counter()
+    while True:
+        t = time.perf_counter()
+        done = job.pump()
+        pumps.append(time.perf_counter() - t)
+        if done:
+            break
         time.sleep(0.01)
         now = time.perf_counter()
         gaps.append(now - last)
         last = now
         assert now - job.started < 600
     assert job.state == "finished", job.message
+    assert max(pumps) < 0.1, f"pump() (incl. writing the result) took {max(pumps) * 1000:.0f} ms"
     if max(gaps) >= 0.1:
         # Known: the solver holds the GIL in long C calls (SuperLU's .U extraction, np.unique).
         pytest.xfail(f"main thread blocked for {max(gaps) * 1000:.0f} ms by the solver")
