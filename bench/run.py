@@ -277,6 +277,7 @@ def run_case(name, backend="auto", overrides=None, progress_stream=None, save_ve
     out["metrics"] = mt
     out["metrics_seconds"] = time.perf_counter() - tm
     if save_vertices:
+        Path(save_vertices).parent.mkdir(parents=True, exist_ok=True)
         np.save(save_vertices, x)
         out["vertices_file"] = os.fspath(save_vertices)
     return out

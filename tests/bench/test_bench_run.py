@@ -55,7 +55,7 @@ def test_run_quick_subset_with_fake_solver(tmp_path):
     out = tmp_path / "results"
     env = dict(os.environ, BENCH_SOLVER_MODULE="fake_solver_api",
                PYTHONPATH=os.pathsep.join([str(tmp_path), str(ROOT)]))
-    cmd = [sys.executable, str(ROOT / "bench" / "run.py"), "--cases", "squarespike,sphere",
+    cmd = [sys.executable, str(ROOT / "bench" / "run.py"), "--cases", "squarespike,sphere", "--save-vertices",
            "--backend", "python", "--out", str(out), "--set", "max_iters=3"]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
@@ -71,6 +71,7 @@ def test_run_quick_subset_with_fake_solver(tmp_path):
     assert d["peak_memory_mb"] > 10 and d["timings"] == {"assembly": 0.01, "solves": 0.02}
     assert d["metrics"]["self_intersections"] == 0 and "curvature_change" in d["metrics"]
     assert d["machine"]["numpy"] and d["paper_row"]["seconds_per_iteration"] == 0.7
+    assert (out / "squarespike.vertices.npy").is_file()
     s = json.loads((out / "sphere.json").read_text())
     assert "relative_volume_change" in s["metrics"]            # closed mesh
     summary = (out / "SUMMARY.md").read_text()
