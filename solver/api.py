@@ -20,26 +20,38 @@ from .shell import Dofs, Shell
 class Settings:
     """Solver settings. Lengths are relative to the mesh's bounding-box diagonal (scale-free).
 
-    alpha: smoothness of the plastic field (|Lp|², area-weighted). Higher: broader, smoother
-        deformation, landmarks reached less exactly. Lower: more local, can crease.
+    alpha: smoothness of the plastic field (|Lp|², area-weighted) the solve starts with. Higher:
+        broader, smoother deformation (one landmark can grow a whole part uniformly). While
+        landmarks are farther than ``landmark_tolerance``, α is lowered tenfold whenever progress
+        stalls, down to ``alpha_min``: the floor trades landmark accuracy for smoothness.
     beta: bias toward the input shape (|p − p0|²). 0 lets the shape grow or shrink freely
         (uniform scaling costs nothing); higher keeps more of the original proportions.
-    thickness: shell thickness h. Thinner follows the plastic stretch more exactly; thicker
-        resists bending more and smooths.
+    thickness: shell thickness h of the result. Thinner follows the plastic stretch more
+        exactly (uniform growth gives the exactly scaled shape as h → 0); thicker resists bending
+        more and smooths. It is never below ``thickness_floor`` mean edge lengths: a shell much
+        thinner than its triangles is floppy and the solve stalls.
+    thickness_start: the solve starts with this thicker shell, which does not buckle on the way
+        through large rotations, and halves it down to ``thickness`` as progress stalls.
+    landmark_tolerance: landmark distance (bounding-box diagonal = 100) that counts as reached.
     """
     alpha: float = 1e-3
-    beta: float = 1e-4
-    thickness: float = 0.01
+    alpha_min: float = 1e-7
+    beta: float = 0.0
+    thickness: float = 0.003
+    thickness_start: float = 0.01
+    thickness_floor: float = 0.15
     poisson: float = 0.3
     landmark_weight: float = 1.0
     max_iters: int = 30
-    tolerance: float = 1e-4            # stop when Φ decreases by less than this fraction
-    landmark_tolerance: float = 0.01   # stop when every landmark is this close (diagonal = 100)
+    tolerance: float = 1e-4            # stop when Φ decreases by less than this fraction, twice
+    continuation: float = 1e-2         # progress per iteration below which α is lowered
+    landmark_tolerance: float = 0.1
     max_newton: int = 60               # Newton iterations for the first equilibrium
     trial_newton: int = 12             # ... for each trial step (warm-started from the predictor)
     cg_max_iters: int = 200
     cg_tolerance: float = 1e-6
     damping: float = 1e-4              # initial Levenberg–Marquardt μ
+    max_displacement: float = 0.25     # largest predicted vertex move per iteration (trust region)
     prealign: bool = True              # shape matching of free rigid motions before iterating
     backend: str = "auto"
 
@@ -56,17 +68,25 @@ class Settings:
 
 @dataclass
 class PlasticState:
-    """Per-triangle plastic DoFs: stretch ``s`` (m, 3) = (U00, U01, U11) and rotation ``theta`` (m, 3)."""
+    """Per-triangle plastic DoFs: stretch ``s`` (m, 3) = (U00, U01, U11) and rotation ``theta`` (m, 3).
+
+    A warm start from this state resumes where its solve ended: ``vertices`` (n, 3), the shape it
+    produced (thin shells have several equilibria: this picks the same one), and the ``alpha`` and
+    ``thickness`` its continuation reached (see :class:`Settings`). All three are optional.
+    """
     s: np.ndarray
     theta: np.ndarray
+    alpha: float = None
+    thickness: float = None
+    vertices: np.ndarray = None
 
     def as_array(self):
         return np.concatenate([self.s, self.theta], axis=1)
 
     @classmethod
-    def from_array(cls, a):
+    def from_array(cls, a, alpha=None, thickness=None, vertices=None):
         a = np.asarray(a, dtype=np.float64).reshape(-1, 6)
-        return cls(a[:, :3].copy(), a[:, 3:].copy())
+        return cls(a[:, :3].copy(), a[:, 3:].copy(), alpha, thickness, vertices)
 
     @classmethod
     def identity(cls, m):
@@ -109,7 +129,7 @@ class Problem:
 
     def __init__(self, X, topology, landmarks, targets, weights, fixed, settings, scale, messages):
         n = len(X)
-        self.X, self.landmarks, self.targets = X, landmarks, targets
+        self.X, self.landmarks, self.targets, self.messages = X, landmarks, targets, messages
         self.scale, self.to_diag100 = scale, 100.0 / scale
         fixed_mask = np.zeros((n, 3), bool)
         fixed_mask[fixed] = True
@@ -139,8 +159,21 @@ class Problem:
                         "one anchor" if len(anchors) else "no anchor")
                 messages.append(f"part {c} has {free}: its placement is solved as a rigid motion")
         self.n_rigid = sum(g.size for g in self.rigid)
+        # Vertices that cannot move: their input coordinates are returned bit for bit.
+        self.stationary = fixed_mask.all(axis=1)
+        for g in self.rigid:
+            self.stationary[g.vertices] = False
+        self.stationary[fixed] = True        # rigid motions left free by anchors keep them in place
         self.dofs = Dofs(n, fixed_mask, frames)
-        self.shell = Shell(X, topology, self.dofs, settings.thickness, settings.poisson)
+        edges = topology.edges
+        mean_edge = float(np.linalg.norm(X[edges[:, 0]] - X[edges[:, 1]], axis=1).mean())
+        floor = settings.thickness_floor * mean_edge
+        self.thickness = max(settings.thickness, floor)
+        self.thickness_start = max(settings.thickness_start, self.thickness)
+        if self.thickness > settings.thickness:
+            messages.append(f"shell thickness raised to {self.thickness:.4g} of the size "
+                            f"({settings.thickness_floor} mean edge lengths) for this coarse mesh")
+        self.shell = Shell(X, topology, self.dofs, self.thickness_start, settings.poisson)
         self.C = self.dofs.x_to_free_rows(landmarks)
         self.weights = weights / weights.sum()
         self.sqrt_w = np.sqrt(settings.landmark_weight * self.weights)
@@ -152,6 +185,45 @@ def _as_cancel(cancel):
     if isinstance(cancel, threading.Event) or hasattr(cancel, "is_set"):
         return cancel.is_set
     return cancel
+
+
+@dataclass
+class Setup:
+    """A validated, normalized problem ready to iterate: ``X = (vertices − center) / scale``."""
+    vertices: np.ndarray
+    landmarks: np.ndarray
+    targets: np.ndarray
+    topology: object
+    center: np.ndarray
+    scale: float
+    problem: Problem
+    gn: GaussNewton
+    backend: object
+    messages: list
+
+
+def prepare(vertices, triangles, landmarks, targets, fixed=(), settings=None, weights=None):
+    """Validate input and build the normalized problem (raises SolverError on bad input)."""
+    settings = settings or Settings()
+    backend = get_backend(settings.backend)
+    vertices = np.asarray(vertices, dtype=np.float64)
+    triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    check_geometry(vertices, triangles)
+    topology = backend.topology(triangles, len(vertices))
+    landmarks, targets, fixed, weights = check_landmarks(
+        len(vertices), landmarks, targets, fixed, weights, referenced=topology.referenced)
+    messages = []
+    if len(topology.nonmanifold_vertices):
+        messages.append(f"{len(topology.nonmanifold_vertices)} non-manifold vertices (bowties)")
+    used = vertices[topology.referenced]
+    lo, hi = used.min(0), used.max(0)
+    center, scale = (lo + hi) / 2, float(np.linalg.norm(hi - lo))
+    X = (vertices - center) / scale
+    X[~topology.referenced] = 0.0
+    problem = Problem(X, topology, landmarks, (targets - center) / scale, weights, fixed, settings,
+                      scale, messages)
+    gn = GaussNewton(problem, settings, backend, Timings())
+    return Setup(vertices, landmarks, targets, topology, center, scale, problem, gn, backend, messages)
 
 
 def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, *,
@@ -167,47 +239,43 @@ def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, *,
     """
     start = time.perf_counter()
     settings = settings or Settings()
-    backend = get_backend(settings.backend)
-    vertices = np.asarray(vertices, dtype=np.float64)
-    triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
-    check_geometry(vertices, triangles)
-    topology = backend.topology(triangles, len(vertices))
-    landmarks, targets, fixed, weights = check_landmarks(
-        len(vertices), landmarks, targets, fixed, weights, referenced=topology.referenced)
-    m = len(triangles)
+    setup = prepare(vertices, triangles, landmarks, targets, fixed, settings, weights)
+    gn, topology = setup.gn, setup.topology
+    vertices, landmarks, targets = setup.vertices, setup.landmarks, setup.targets
+    center, scale, m = setup.center, setup.scale, len(topology.faces)
     if warm_start is not None and warm_start.as_array().shape != (m, 6):
         raise SolverError(f"warm start has {len(warm_start.s)} triangles, the mesh has {m}")
-    messages = []
-    if len(topology.nonmanifold_vertices):
-        messages.append(f"{len(topology.nonmanifold_vertices)} non-manifold vertices (bowties)")
-
-    used = vertices[topology.referenced]
-    lo, hi = used.min(0), used.max(0)
-    center, scale = (lo + hi) / 2, float(np.linalg.norm(hi - lo))
-    X = (vertices - center) / scale
-    X[~topology.referenced] = 0.0
-    d = (targets - center) / scale
-
-    problem = Problem(X, topology, landmarks, d, weights, fixed, settings, scale, messages)
-    timings = Timings()
+    timings = gn.timings
+    X = setup.problem.X
+    if warm_start is not None:
+        gn.resume(warm_start.alpha, warm_start.thickness)
+        if warm_start.vertices is not None:
+            if np.shape(warm_start.vertices) != vertices.shape:
+                raise SolverError(f"warm start has {len(warm_start.vertices)} vertices, the mesh has {len(vertices)}")
+            X = np.where(setup.problem.stationary[:, None], X, (warm_start.vertices - center) / scale)
     timings.add("setup", start)
-    gn = GaussNewton(problem, settings, backend, timings)
     p0 = (warm_start.as_array() if warm_start is not None else identity_plasticity(m)).ravel()
     clock = lambda: time.perf_counter() - start  # noqa: E731
 
+    still = setup.problem.stationary
+
+    def output(x):
+        out = x * scale + center
+        out[still] = vertices[still]
+        return out
+
     def report(iteration, x):
         if progress is not None:
-            out = x * scale + center
-            out[~topology.referenced] = vertices[~topology.referenced]
-            progress(iteration, out)
+            progress(iteration, output(x))
 
     state, history, reason, converged, cancelled = gn.run(p0, X, report, _as_cancel(cancel), clock)
     if state is None:
         out, p = vertices.copy(), p0
     else:
-        out = gn.positions(state.x, state.motions) * scale + center
-        out[~topology.referenced] = vertices[~topology.referenced]
+        out = output(gn.positions(state.x, state.motions))
         p = state.p
     err = np.linalg.norm(out[landmarks] - targets, axis=1).max() * 100.0 / scale
-    return SolveResult(out, PlasticState.from_array(p), history, converged, cancelled, reason, messages,
-                       float(err), time.perf_counter() - start, backend.name, settings, dict(timings))
+    plastic = PlasticState.from_array(p, gn.alpha, setup.problem.shell.thickness, out.copy())
+    return SolveResult(out, plastic, history, converged, cancelled, reason,
+                       setup.messages, float(err), time.perf_counter() - start, setup.backend.name,
+                       settings, dict(timings))

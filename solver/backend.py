@@ -32,12 +32,12 @@ class _SuperLUFactor:
                                  diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
         except RuntimeError as exc:
             raise SingularMatrix(str(exc)) from None
-        d = self._lu.U.diagonal()
-        if not np.all(np.isfinite(d)) or np.min(np.abs(d)) <= 1e-14 * np.max(np.abs(d)):
-            raise SingularMatrix("matrix is numerically singular")
 
     def solve(self, b):
-        return self._lu.solve(np.asarray(b, dtype=np.float64))
+        x = self._lu.solve(np.asarray(b, dtype=np.float64))
+        if not np.all(np.isfinite(x)):
+            raise SingularMatrix("matrix is numerically singular")
+        return x
 
 
 class PythonBackend:

@@ -6,6 +6,7 @@ collinear anchors), :func:`rigid_gauge` pins exactly the remaining modes with a 
 gauge vertices in rotated frames; the outer problem gets the matching rigid DoFs (:class:`Rigid`).
 """
 
+import logging
 import time
 from dataclasses import dataclass
 
@@ -15,6 +16,8 @@ import scipy.sparse as sp
 from .backend import SingularMatrix
 from .forms import face_normals
 from .linalg import cross, normalize, rodrigues, skew
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -173,7 +176,7 @@ class Equilibrium:
             self.timings.add("factorization", t0)
             self.timings.count("factorization")
 
-    def _valid(self, x_new, x_old):
+    def valid(self, x_new, x_old):
         """Reject steps that collapse or flip a triangle (DESIGN §6)."""
         faces = self.shell.faces
         N_new, N_old = face_normals(x_new, faces), face_normals(x_old, faces)
@@ -187,16 +190,18 @@ class Equilibrium:
         x = x0
         max_iters = self.max_iters if max_iters is None else max_iters
         converged = False
-        d = None
+        project = False        # exact Newton; PSD-projected after a damped step (far from x̃)
         it = 0
         for it in range(1, max_iters + 1):
             if cancel is not None and cancel():
                 break
             self.timings.count("newton")
-            d = self._derivatives(x, plastic, hessian=True)
+            d = self._derivatives(x, plastic, hessian=True, project=project)
             g = d["gradient"]
-            dx, _ = self._direction(x, plastic, d)
-            if np.abs(dx).max() < self.xtol:
+            dx = self._direction(x, plastic, d, project)
+            # Converged when the step is negligible, or when the Newton decrement says the energy
+            # is within ~1e-10 of its minimum (soft modes of thin shells move x but not E).
+            if np.abs(dx).max() < self.xtol or -(g @ dx) <= 2e-10 * abs(d["energy"]):
                 x = dofs.add(x, dx)
                 converged = True
                 break
@@ -206,7 +211,7 @@ class Equilibrium:
             t0 = time.perf_counter()
             for _ in range(30):
                 x_new = dofs.add(x, dx, step)
-                if self._valid(x_new, x):
+                if self.valid(x_new, x):
                     E = shell.energy(x_new, plastic)
                     # Roundoff allowance: near the minimum E is flat to machine precision.
                     if E <= E0 + 1e-4 * step * slope + 1e-13 * abs(E0):
@@ -214,9 +219,10 @@ class Equilibrium:
                         break
                 step *= 0.5
             self.timings.add("line_search", t0)
+            log.debug("  newton %d: |dx| %.2e step %.3g E %.6e", it, np.abs(dx).max(), step if accepted else 0, E0)
             if not accepted:
                 break
-            x = x_new
+            x, project = x_new, step < 1.0
         result = EquilibriumResult(x, converged, it)
         if need_sensitivity and converged:
             # K, B and the factor at the final x: the sensitivity solve needs the exact K.
@@ -225,18 +231,19 @@ class Equilibrium:
             result.factor = self._factor(d["K"])
         return result
 
-    def _direction(self, x, plastic, d):
-        """Newton direction on the exact K; PSD-projected K when that is singular or not a descent."""
+    def _direction(self, x, plastic, d, projected):
+        """Newton direction for K of ``d``; falls back to the PSD-projected K (with a tiny shift)
+        when the exact K is singular or gives no descent."""
         g = d["gradient"]
-        try:
-            factor = self._factor(d["K"])
-            dx = -factor.solve(g)
-            if g @ dx < 0:
-                return dx, factor
-        except SingularMatrix:
-            pass
+        if not projected:
+            try:
+                dx = -self._factor(d["K"]).solve(g)
+                if g @ dx < 0:
+                    return dx
+            except SingularMatrix:
+                pass
+            d = self._derivatives(x, plastic, hessian=True, project=True)
         self.timings.count("projected_newton")
-        Kp = self._derivatives(x, plastic, hessian=True, project=True)["K"]
+        Kp = d["K"]
         shift = 1e-8 * abs(Kp.diagonal()).max()
-        factor = self._factor(Kp + shift * sp.identity(Kp.shape[0], format="csr"))
-        return -factor.solve(g), factor
+        return -self._factor(Kp + shift * sp.identity(Kp.shape[0], format="csr")).solve(g)

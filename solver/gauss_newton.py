@@ -12,6 +12,7 @@ rank(G) + 1 products. A trial step runs an equilibrium solve warm-started from t
 predictor ``x̃ − K⁻¹ B z``; μ adapts to the ratio of actual to predicted decrease.
 """
 
+import logging
 import time
 from dataclasses import dataclass
 
@@ -20,8 +21,11 @@ import scipy.sparse as sp
 
 from .backend import SingularMatrix
 from .equilibrium import Equilibrium
+from .errors import SolverError
 from .laplacian import bias_weights, plastic_laplacian
 from .plasticity import identity_plasticity
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -59,6 +63,25 @@ class State:
         self.motions = motions
 
 
+@dataclass
+class Step:
+    """A GN/LM step z = (zp, zr) with its predicted displacement dy = -K⁻¹B zp and linear model
+    r + τ Jz of the residual; :meth:`scaled` shortens it along the same direction."""
+    zp: np.ndarray
+    zr: np.ndarray
+    dy: np.ndarray
+    residual: tuple
+    Jz: tuple
+
+    def predicted_decrease(self, tau=1.0):
+        model = sum(float((r + tau * j) @ (r + tau * j)) for r, j in zip(self.residual, self.Jz))
+        return GaussNewton.objective(self.residual) - model
+
+    def scaled(self, tau):
+        return Step(tau * self.zp, tau * self.zr, tau * self.dy, self.residual,
+                    tuple(tau * j for j in self.Jz))
+
+
 def _pcg(H, b, precond, tol, max_iters, cancel):
     """Preconditioned CG for SPD H; stops at |r| <= tol |b| or max_iters (truncated Newton)."""
     x = np.zeros_like(b)
@@ -94,10 +117,16 @@ class GaussNewton:
         self.L = plastic_laplacian(rest, problem.X)
         self.D = bias_weights(rest)
         self.p0 = identity_plasticity(len(rest.faces)).ravel()
-        s = settings
-        self.A = (s.alpha * (self.L.T @ self.L) + s.beta * sp.diags(self.D)).tocsr()
-        self.eq = Equilibrium(problem.shell, backend, timings, max_iters=s.max_newton)
         self._precond = {}
+        self.LtL = (self.L.T @ self.L).tocsr()
+        self.set_alpha(settings.alpha)
+        self.eq = Equilibrium(problem.shell, backend, timings, max_iters=settings.max_newton)
+
+    def set_alpha(self, alpha):
+        """Smoothness weight in use; lowered during the solve while landmarks are not reached."""
+        self.alpha = alpha
+        self.A = (alpha * self.LtL + self.settings.beta * sp.diags(self.D)).tocsr()
+        self._precond.clear()
 
     # -- residual ------------------------------------------------------------------------------
 
@@ -112,7 +141,7 @@ class GaussNewton:
         pb, s = self.pb, self.settings
         y = self.positions(x, motions)
         r_l = pb.sqrt_w[:, None] * (y[pb.landmarks] - pb.targets)
-        r_L = np.sqrt(s.alpha) * (self.L @ p)
+        r_L = np.sqrt(self.alpha) * (self.L @ p)
         r_b = np.sqrt(s.beta * self.D) * (p - self.p0)
         return r_l.ravel(), r_L, r_b
 
@@ -151,14 +180,29 @@ class GaussNewton:
             self.timings.count("factor_regularizer")
         return self._precond[key]
 
+    @staticmethod
+    def _landmark_transpose(state, Cq, Jr):
+        """u ↦ J_ℓᵀ u = [−Bᵀ K⁻¹ Cqᵀ u ; Jrᵀ u] (one adjoint solve)."""
+        return lambda u: np.concatenate([-(state.B.T @ state.factor.solve(Cq.T @ u)), Jr.T @ u])
+
+    def gradient(self, state, residual, operators=None):
+        """Jᵀ r = ½ ∇Φ over (p, rigid DoFs), with the implicit-function Jacobian dx̃/dp = −K⁻¹B."""
+        s = self.settings
+        Cq, Jr = operators or self._landmark_operators(state)
+        r_l, r_L, r_b = residual
+        grad = self._landmark_transpose(state, Cq, Jr)(r_l)
+        n_p = len(self.p0)
+        grad[:n_p] += np.sqrt(self.alpha) * (self.L.T @ r_L) + np.sqrt(s.beta * self.D) * r_b
+        return grad
+
     def step(self, state, residual, mu, cancel):
-        """Damped GN step by PCG: (z_p, z_rigid, predicted decrease, predictor dy) or None if cancelled."""
+        """Damped GN step by PCG (a :class:`Step`), or None if cancelled."""
         s, pb = self.settings, self.pb
         Kf, B = state.factor, state.B
         Cq, Jr = self._landmark_operators(state)
         r_l, r_L, r_b = residual
         n_p, n_r = len(self.p0), pb.n_rigid
-        sa, sb = np.sqrt(s.alpha), np.sqrt(s.beta * self.D)
+        sa, sb = np.sqrt(self.alpha), np.sqrt(s.beta * self.D)
         P = self._preconditioner(mu)
         t0 = time.perf_counter()
 
@@ -166,8 +210,7 @@ class GaussNewton:
             dy = -Kf.solve(B @ z[:n_p])
             return Cq @ dy + Jr @ z[n_p:], dy
 
-        def J_lT(u):
-            return np.concatenate([-(B.T @ Kf.solve(Cq.T @ u)), Jr.T @ u])
+        J_lT = self._landmark_transpose(state, Cq, Jr)
 
         def H(z):
             out = J_lT(J_l(z)[0])
@@ -175,8 +218,7 @@ class GaussNewton:
             out[n_p:] += mu * z[n_p:]
             return out
 
-        grad = J_lT(r_l)
-        grad[:n_p] += sa * (self.L.T @ r_L) + sb * r_b
+        grad = self.gradient(state, residual, (Cq, Jr))
         Pr = np.linalg.inv(Jr.T @ Jr + mu * np.eye(n_r))
 
         def precond(v):
@@ -188,9 +230,8 @@ class GaussNewton:
             return None
         Jz, dy = J_l(z)
         zp = z[:n_p]
-        model = (r_l + Jz, r_L + sa * (self.L @ zp), r_b + sb * zp)
         self.timings.add("linear_solves", t0)
-        return zp, z[n_p:], self.objective(residual) - self.objective(model), dy
+        return Step(zp, z[n_p:], dy, residual, (Jz, sa * (self.L @ zp), sb * zp))
 
     def equilibrium(self, p, x_start, max_iters=None, cancel=None):
         """Converged equilibrium (with factor and B) for p, or None."""
@@ -202,6 +243,22 @@ class GaussNewton:
         return result if result is not None and result.converged else None
 
     # -- main loop -----------------------------------------------------------------------------
+
+    def initial_equilibrium(self, p, x_start, cancel):
+        """x̃(p) from x_start; when Newton cannot get there directly (a warm start far from the
+        rest shape), follow p0 + t (p − p0) with adaptive t steps."""
+        eq = self.equilibrium(p, x_start, cancel=cancel)
+        t, dt, x = 0.0, 0.25, x_start
+        while eq is None and not cancel() and dt >= 1 / 64:
+            t_try = min(1.0, t + dt)
+            trial = self.equilibrium(self.p0 + t_try * (p - self.p0), x, cancel=cancel)
+            if trial is None:
+                dt /= 2
+                continue
+            t, x, dt = t_try, trial.x, 2 * dt
+            if t == 1.0:
+                eq = trial
+        return eq
 
     def initial_motions(self, x):
         """Identity, or the shape-matching fit of each free component's landmarks (``prealign``)."""
@@ -218,23 +275,22 @@ class GaussNewton:
     def run(self, p, x_start, progress, cancel, clock):
         """Iterate from p. Returns (state, history, stop_reason, converged, cancelled)."""
         s, pb = self.settings, self.pb
-        eq = self.equilibrium(p, x_start, cancel=cancel)
+        eq = self.initial_equilibrium(p, x_start, cancel)
         if eq is None:
             if cancel():
                 return None, [], "cancelled", False, True
-            raise ArithmeticError("the starting shape has no elastic equilibrium (Newton did not converge)")
+            raise SolverError("no elastic equilibrium for the starting plastic state "
+                              "(Newton did not converge); try again without the warm start")
         motions = self.initial_motions(eq.x)
         state = State(p, eq, motions)
         res = self.residual(p, state.x, motions)
         phi = self.objective(res)
         history = [self._report(0, state, res, phi, 0.0, clock)]
         progress(history[-1], self.positions(state.x, motions))
-        mu, nu = s.damping, 2.0
+        mu, reach = s.damping, s.max_displacement
+        previous_decrease = np.inf
         for index in range(1, s.max_iters + 1):
-            if self._landmarks_reached(history[-1]):
-                return state, history, "landmarks reached", True, False
-            accepted = False
-            while not accepted:
+            while True:
                 if cancel():
                     return state, history, "cancelled", False, True
                 if mu > 1e12:
@@ -242,43 +298,101 @@ class GaussNewton:
                 step = self.step(state, res, mu, cancel)
                 if step is None:
                     return state, history, "cancelled", False, True
-                zp, zr, pred, dy = step
-                if pred <= 0:
-                    mu, nu = mu * nu, nu * 2
-                    continue
+                moved = float(np.abs(step.dy).max()) if len(step.dy) else 0.0
+                if moved > reach:
+                    # Trust region on the predicted displacement: shorten the step rather than
+                    # pay an equilibrium solve for a move the linearization cannot carry.
+                    step = step.scaled(reach / moved)
+                    moved = reach
+                pred = step.predicted_decrease()
+                if pred <= 1e-14 * phi:                   # stationary: nothing left to gain
+                    return state, history, "objective converged", True, False
+                zp, zr, dy = step.zp, step.zr, step.dy
                 p_new = state.p + zp
                 motions_new, col = [], 0
                 for group, motion in zip(pb.rigid, state.motions):
                     motions_new.append(group.update(motion, zr[col:col + group.size]))
                     col += group.size
                 x_pred = pb.dofs.add(state.x, dy)
-                if not self.eq._valid(x_pred, state.x):
+                if not self.eq.valid(x_pred, state.x):
                     x_pred = state.x
                 eq = self.equilibrium(p_new, x_pred, max_iters=s.trial_newton, cancel=cancel)
                 if eq is None:
                     if cancel():
                         return state, history, "cancelled", False, True
-                    mu, nu = mu * nu, nu * 2
+                    log.debug("mu %.2e moved %.3f: trial equilibrium failed", mu, moved)
+                    mu, reach = mu * 4, 0.5 * moved
                     continue
                 res_new = self.residual(p_new, eq.x, motions_new)
                 phi_new = self.objective(res_new)
                 rho = (phi - phi_new) / pred
+                log.debug("mu %.2e moved %.3f pred %.3e rho %.3f newton %d", mu, moved, pred, rho, eq.iterations)
                 if rho <= 1e-4:
-                    mu, nu = mu * nu, nu * 2
+                    mu, reach = mu * 4, 0.5 * moved
                     continue
-                accepted = True
-                mu *= max(1 / 3, 1 - (2 * rho - 1) ** 3)
-                nu = 2.0
+                if rho > 0.75:
+                    mu, reach = mu / 3, min(2 * reach, s.max_displacement)
+                elif rho < 0.25:
+                    mu *= 2
+                break
             decrease = (phi - phi_new) / max(phi, 1e-300)
             state = State(p_new, eq, motions_new)
             res, phi = res_new, phi_new
             history.append(self._report(index, state, res, phi, float(np.abs(zp).max()), clock))
             progress(history[-1], self.positions(state.x, state.motions))
-            if decrease < s.tolerance or phi <= 1e-16 * history[0].objective:
+            reached = self._landmarks_reached(history[-1])
+            if decrease < s.continuation or phi <= 1e-16 * history[0].objective:
+                # Continuation: a thick shell and a large α find the smooth, global deformation
+                # (e.g. uniform growth) without buckling on the way; when progress stalls, the
+                # shell is thinned toward `thickness`, then α lowered until the landmarks are
+                # reached (down to `alpha_min`).
+                changed = self._continue(state, reached, cancel)
+                if changed is None:
+                    return state, history, "landmarks reached" if reached else "objective converged", True, False
+                state = changed
+                res = self.residual(state.p, state.x, state.motions)
+                phi = self.objective(res)
+                previous_decrease = np.inf
+                continue
+            # Two small decreases in a row: one can come from a heavily damped step.
+            stalled = decrease < s.tolerance and previous_decrease < s.tolerance
+            previous_decrease = decrease
+            if stalled:
                 return state, history, "objective converged", True, False
         if self._landmarks_reached(history[-1]):
             return state, history, "landmarks reached", True, False
         return state, history, "iteration cap", False, False
+
+    def resume(self, alpha, thickness):
+        """Continue a previous solve's continuation (warm start): its α and shell thickness."""
+        if alpha is not None:
+            self.set_alpha(min(max(alpha, self.settings.alpha_min), self.alpha))
+        if thickness is not None:
+            shell = self.pb.shell
+            shell.set_thickness(min(max(thickness, self.pb.thickness), shell.thickness))
+
+    def _thinner(self):
+        return self.pb.shell.thickness > self.pb.thickness
+
+    def _continue(self, state, reached, cancel):
+        """Next continuation stage: a thinner shell, else a lower α while landmarks are not
+        reached. Returns the state to go on from, or None when there is no stage left."""
+        s, shell = self.settings, self.pb.shell
+        while self._thinner():
+            h_old = shell.thickness
+            shell.set_thickness(max(h_old / 2, self.pb.thickness))
+            eq = self.equilibrium(state.p, state.x, cancel=cancel)
+            if eq is not None:
+                log.debug("thickness -> %.2e", shell.thickness)
+                return State(state.p, eq, state.motions)
+            shell.set_thickness(h_old)              # buckles when thinner: keep this shell
+            self.pb.thickness = h_old
+            self.pb.messages.append(f"shell kept at thickness {h_old:.4g}: a thinner one found no equilibrium")
+        if not reached and self.alpha > s.alpha_min:
+            self.set_alpha(max(self.alpha / 10, s.alpha_min))
+            log.debug("alpha -> %.1e", self.alpha)
+            return state
+        return None
 
     def _landmarks_reached(self, it):
         return it.landmark_max * self.pb.to_diag100 <= self.settings.landmark_tolerance

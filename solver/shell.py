@@ -97,7 +97,8 @@ class Shell:
         self.neighbors = topology.neighbors
         self.dofs = dofs
         self.rest = RestGeometry(X, self.faces, self.neighbors)
-        self.material = StVK(thickness, poisson)
+        self.poisson = poisson
+        self.set_thickness(thickness)
         m = len(self.faces)
         stencil = np.concatenate([self.faces, self.opposite], axis=1)       # (m, 6), -1 missing
         coord = np.where(stencil[:, :, None] >= 0, 3 * stencil[:, :, None] + np.arange(3), -1)
@@ -121,6 +122,10 @@ class Shell:
         cb = np.tile(pcols, (1, 18))
         self.B_pattern = _Pattern(rb.ravel(), cb.ravel(), (dofs.n_free, 6 * m))
         self._II_slots = [stencil_slots(e) for e in range(3)]
+
+    def set_thickness(self, thickness):
+        self.thickness = thickness
+        self.material = StVK(thickness, self.poisson)
 
     # -- per-element pieces ------------------------------------------------------------------
 

@@ -1,0 +1,103 @@
+"""Exact-answer checks of the forward model: plastic forms -> elastic equilibrium (DESIGN §3-6)."""
+
+import numpy as np
+import pytest
+
+from plastic_deform.solver.equilibrium import Equilibrium, rigid_gauge
+from plastic_deform.solver.gauss_newton import Timings
+from plastic_deform.solver.backend import get_backend
+from plastic_deform.solver.plasticity import identity_plasticity
+from plastic_deform.solver.shell import Dofs, Shell
+
+from solver_meshes import grid, icosphere, topology
+
+
+def build(X, F, thickness=0.02, anchors=()):
+    topo = topology(F, len(X))
+    verts = np.arange(len(X))
+    pins, _ = rigid_gauge(X, verts, np.asarray(anchors, int))
+    fixed = np.zeros((len(X), 3), bool)
+    fixed[list(anchors)] = True
+    frames = {}
+    for v, (frame, axes) in pins.items():
+        frames[v] = frame
+        fixed[v] |= axes
+    shell = Shell(X, topo, Dofs(len(X), fixed, frames), thickness, 0.3)
+    return shell, Equilibrium(shell, get_backend(), Timings(), max_iters=80)
+
+
+def aligned_error(x, target):
+    """Max vertex distance after the best rigid alignment of x onto target."""
+    cx, ct = x.mean(0), target.mean(0)
+    U, _, Vt = np.linalg.svd((x - cx).T @ (target - ct))
+    R = Vt.T @ np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))]) @ U.T
+    return np.abs((x - cx) @ R.T + ct - target).max()
+
+
+def flat_grid():
+    X, F = grid(7, bump=0.0, jitter=0.3)
+    X[:, 2] = 0.0
+    return X, F
+
+
+def uniform_stretch(m, lam):
+    p = identity_plasticity(m)
+    p[:, 0] = p[:, 2] = lam
+    return p
+
+
+def test_rest_state_is_a_zero_energy_equilibrium():
+    X, F = grid(6, bump=0.3, jitter=0.2)
+    shell, eq = build(X, F)
+    plastic = shell.forms(identity_plasticity(len(F)), derivatives=True)
+    d = shell.derivatives(X, plastic, hessian=False)
+    assert abs(d["energy"]) < 1e-25
+    assert np.abs(d["gradient"]).max() < 1e-14
+    result = eq.solve(X, plastic)
+    assert result.converged and np.abs(result.x - X).max() < 1e-12
+
+
+def test_equal_rotations_leave_energy_and_force_zero():
+    X, F = grid(6, bump=0.3, jitter=0.2)
+    shell, _ = build(X, F)
+    p = identity_plasticity(len(F))
+    p[:, 3:] = [0.4, -0.7, 0.2]
+    d = shell.derivatives(X, shell.forms(p), hessian=False)
+    assert abs(d["energy"]) < 1e-25 and np.abs(d["gradient"]).max() < 1e-13
+
+
+@pytest.mark.parametrize("lam", [0.6, 1.5, 2.0])
+def test_flat_uniform_stretch_gives_exactly_the_scaled_mesh(lam):
+    X, F = flat_grid()
+    shell, eq = build(X, F)
+    plastic = shell.forms(uniform_stretch(len(F), lam), derivatives=True)
+    result = eq.solve(X, plastic)
+    assert result.converged
+    assert aligned_error(result.x, lam * X) < 1e-9
+
+
+def test_flat_constant_physical_stretch_gives_that_linear_map():
+    X, F = flat_grid()
+    shell, eq = build(X, F)
+    A = np.array([[1.6, 0.3], [0.3, 0.8]])                  # SPD stretch in world xy
+    B = shell.rest.B                                           # (m, 3, 2) face frames in 3D
+    U = np.swapaxes(B, 1, 2)[:, :, :2] @ A @ B[:, :2, :]       # U_t = B_tᵀ A B_t
+    p = identity_plasticity(len(F))
+    p[:, :3] = np.stack([U[:, 0, 0], U[:, 0, 1], U[:, 1, 1]], 1)
+    result = eq.solve(X, shell.forms(p, derivatives=True))
+    target = X.copy()
+    target[:, :2] = X[:, :2] @ A.T
+    assert result.converged and aligned_error(result.x, target) < 1e-9
+
+
+def test_curved_uniform_stretch_approaches_scaled_mesh_as_thickness_decreases():
+    X, F = icosphere(2)
+    X = X * [1.0, 0.8, 0.6]                                   # an ellipsoid: no symmetry shortcut
+    errors = []
+    for h in [0.2, 0.05, 0.0125]:
+        shell, eq = build(X, F, thickness=h)
+        result = eq.solve(X, shell.forms(uniform_stretch(len(F), 1.5), derivatives=True))
+        assert result.converged
+        errors.append(aligned_error(result.x, 1.5 * X))
+    assert errors[0] > errors[1] > errors[2]
+    assert errors[2] < 0.1 * errors[0]

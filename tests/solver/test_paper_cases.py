@@ -1,0 +1,52 @@
+"""The paper's own cases on real meshes: Fig. 17c (uniform growth from one landmark) and the
+Botsch–Sorkine benchmark (Table 1 measure: landmark error on a bounding-box diagonal of 100).
+
+These are the slowest solver tests (about a minute each on 2 cores); they run in `make test`.
+"""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))   # repository root -> `import bench`
+
+from bench import cases as C  # noqa: E402
+from bench import metrics as M  # noqa: E402
+from plastic_deform.solver import Settings, solve  # noqa: E402
+
+needs_meshes = pytest.mark.skipif(not (C.mesh_dir() / "SOURCES.md").is_file(),
+                                  reason=f"shared meshes not found at {C.mesh_dir()}")
+
+
+def run(case, **changes):
+    settings = Settings().replace(**{**case.settings, **changes})
+    return solve(case.vertices, case.triangles, case.landmarks, case.targets, case.fixed, settings)
+
+
+@needs_meshes
+def test_fig17c_one_landmark_grows_the_bunny_uniformly():
+    case = C.get_case("bunny_grow")
+    assert len(case.landmarks) == 1 and len(case.fixed) == 1 and case.settings["beta"] == 0
+    r = run(case)
+    diag = np.linalg.norm(np.ptp(case.vertices, axis=0))
+    rms = np.sqrt(((r.vertices - case.ground_truth) ** 2).sum(1).mean()) / diag
+    print(f"bunny 1.5x: RMS to the exact scale {100 * rms:.3f}% of the diagonal, "
+          f"{len(r.iterations) - 1} iterations, {r.total_seconds:.1f} s")
+    assert r.converged
+    assert rms < 0.01
+
+
+@needs_meshes
+@pytest.mark.parametrize("name", ["cylinder", "bar", "cactus"])
+def test_botsch_sorkine_cases_converge_onto_their_handles(name):
+    case = C.get_case(name)
+    r = run(case)
+    quality = M.flipped_or_collapsed(case.vertices, r.vertices, case.triangles)
+    print(f"{name}: landmark error {r.landmark_error_diag100:.3f} (diag 100), "
+          f"{len(r.iterations) - 1} iterations, {r.total_seconds:.1f} s, {r.stop_reason}")
+    assert r.converged, r.stop_reason
+    assert r.landmark_error_diag100 <= 0.5
+    assert quality["count"] == 0, quality
+    np.testing.assert_array_equal(r.vertices[case.fixed], case.vertices[case.fixed])
