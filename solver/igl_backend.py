@@ -205,7 +205,7 @@ class IglBackend:
         rank = np.empty(len(order), dtype=np.int64)
         rank[order] = np.arange(len(order))
         # EMAP[c * m + t] is the edge opposite corner c of triangle t (our edge c).
-        face_edges = rank[np.asarray(EMAP, dtype=np.int64).reshape(3, m).T]
+        face_edges = np.ascontiguousarray(rank[np.asarray(EMAP, dtype=np.int64).reshape(3, m).T])
 
         n_comp, C = call("facet_components", igl.facet_components, F)
         C = np.asarray(C, dtype=np.int64)
