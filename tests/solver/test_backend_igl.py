@@ -75,6 +75,10 @@ def generated():
     F = np.array([[0, 1, 2], [0, 2, 3], [0, 4, 5], [0, 5, 6], [0, 7, 8], [9, 1, 0]])
     yield "bowties", V, F
     yield "single", np.eye(3), np.array([[0, 1, 2]])
+    # two triangles on the same three vertices, opposite orientation (closed "pillow")
+    yield "pillow", np.eye(3), np.array([[0, 1, 2], [0, 2, 1]])
+    tet = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]])
+    yield "tetrahedron", np.random.default_rng(3).random((4, 3)), tet
     # large vertex indices in a wide int type, uint32 faces
     V, F = grid(3, 2)
     yield "uint32", V, F.astype(np.uint32)
@@ -120,6 +124,7 @@ def test_topology_bench_cases():
 @pytest.mark.parametrize("F,n", [
     (np.array([[0, 1, 2], [0, 1, 3], [0, 1, 4]]), 5),            # non-manifold edge
     (np.array([[0, 1, 2], [0, 1, 3]]), 4),                        # inconsistent orientation
+    (np.array([[0, 1, 2], [0, 1, 2]]), 3),                        # duplicate face
     (np.array([[0, 1, 2], [1, 2, 9]]), 4),                        # index out of range
     (np.array([[0, 1, 1], [0, 1, 2]]), 3),                        # repeated vertex
     (np.array([[0, 1, 2.5]]), 3),                                 # not integers
@@ -306,8 +311,10 @@ def _solve(case, backend, **kw):
 
 
 @pytest.mark.parametrize("name,iters", [("sphere", 3), ("squarespike", 2)])
-def test_same_deformation_on_both_paths(name, iters):
+def test_same_deformation_on_both_paths(name, iters, monkeypatch):
     from bench.cases import get_case
+
+    monkeypatch.delenv(BACKEND_ENV, raising=False)  # "auto" here means the shipped default
     from bench.metrics import bbox_diagonal
 
     case = get_case(name)
@@ -318,3 +325,19 @@ def test_same_deformation_on_both_paths(name, iters):
         assert r.backend == {"igl": "igl", "auto": "igl+superlu"}[backend]
         assert len(r.iterations) == len(ref.iterations)
         assert np.abs(r.vertices - ref.vertices).max() <= 1e-6 * diag, backend
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_topology_matches_numpy_random_pieces(seed):
+    """Random subsets of a sphere: boundaries, holes, bowtie vertices, many components,
+    unreferenced vertices, shuffled triangle order and rotated corners."""
+    from bench.cases import icosphere
+
+    rng = np.random.default_rng(seed)
+    V, F = icosphere(2)
+    F = F[rng.random(len(F)) < 0.6]
+    F = F[rng.permutation(len(F))]
+    F = np.roll(F, rng.integers(0, 3), axis=1)
+    igl_t, np_t = igl_backend().topology(F, len(V)), Topology(F, len(V))
+    assert_same_topology(igl_t, np_t)
+    assert np_t.n_components > 1
