@@ -341,3 +341,33 @@ def test_topology_matches_numpy_random_pieces(seed):
     igl_t, np_t = igl_backend().topology(F, len(V)), Topology(F, len(V))
     assert_same_topology(igl_t, np_t)
     assert np_t.n_components > 1
+
+
+def _generated_problems():
+    from bench.cases import grid_plate, icosphere, open_tube
+
+    V, F = open_tube(rings=9, segments=10, length=2.0, radius=0.5)
+    yield "tube_arch", V, F, np.arange(40, 50), V[40:50] + [0, 0, 0.3], np.r_[0:10, 80:90]
+    V, F = grid_plate(9)
+    yield "plate_corner", V, F, np.array([80]), V[[80]] + [0, 0, 0.2], np.arange(9)
+    V, F = icosphere(2)
+    lm = np.array([int(np.argmax(V[:, 2])), int(np.argmin(V[:, 2]))])
+    yield "sphere_free", V, F, lm, V[lm] * 1.3, np.zeros(0, dtype=np.int64)
+    # two parts: a plate pulled by one landmark, and a sphere with only an anchor
+    V1, F1 = grid_plate(7)
+    V2, F2 = icosphere(1)
+    V = np.concatenate([V1, V2 + 3.0])
+    F = np.concatenate([F1, F2 + len(V1)])
+    yield "two_parts", V, F, np.array([24]), V[[24]] + [0, 0, 0.2], np.r_[0:7, len(V1)]
+
+
+@pytest.mark.parametrize("problem", list(_generated_problems()), ids=lambda p: p[0])
+def test_same_deformation_generated_meshes(problem):
+    from plastic_deform.solver import Settings, solve
+
+    _, V, F, lm, tg, fixed = problem
+    diag = np.linalg.norm(V.max(0) - V.min(0))
+    out = {b: solve(V, F, lm, tg, fixed, Settings(backend=b, max_iters=3)) for b in ("python", "igl")}
+    dx = np.abs(out["igl"].vertices - out["python"].vertices).max()
+    assert dx <= 1e-6 * diag, dx
+    assert np.abs(out["python"].vertices - V).max() > 1e-3 * diag  # it did deform
