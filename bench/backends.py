@@ -269,6 +269,10 @@ def write_markdown(report, path):
     g = report.get("gil")
     if g:
         lines += ["", "## GIL", "", g["summary"]]
+    for m in report.get("merged", []):
+        lines += ["", f"Also merged: {', '.join(m['cases'])} (run {m['started']}, solver snapshot "
+                  f"{(m['git'].get('solver_snapshot_sha256') or '')[:12]}; the header's run: "
+                  f"{(report['git'].get('solver_snapshot_sha256') or '')[:12]})."]
     lines += ["", "## Decision for `auto`", "", report["auto_decision"], ""]
     Path(path).write_text("\n".join(lines))
 
@@ -281,11 +285,21 @@ def main(argv=None):
     p.add_argument("--max-iters", type=int, default=None, help="cap for every case (default per case)")
     p.add_argument("--out", type=Path, default=HERE / "results")
     p.add_argument("--timeout", type=float, default=900)
-    p.add_argument("--markdown-from", type=Path, help="only rewrite backends.md from this JSON")
+    p.add_argument("--markdown-from", type=Path, nargs="+", metavar="JSON",
+                   help="only rewrite backends.json/.md from these reports (runs concatenated; "
+                        "the first report's header is kept, the others' git info is listed)")
     args = p.parse_args(argv)
     if args.markdown_from:
-        report = json.loads(args.markdown_from.read_text())
+        reports = [json.loads(f.read_text()) for f in args.markdown_from]
+        report = reports[0]
+        for other in reports[1:]:
+            report["runs"] += other["runs"]
+            report.setdefault("merged", []).append({"git": other["git"], "started": other["started"],
+                                                    "cases": sorted({r["case"] for r in other["runs"]})})
+        report["gil"] = gil_summary(report["runs"])
         report["auto_decision"] = decide(report["runs"])
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "backends.json").write_text(json.dumps(report, indent=1, default=float) + "\n")
         write_markdown(report, args.out / "backends.md")
         return 0
     if args.worker:
@@ -344,6 +358,17 @@ def main(argv=None):
                                                          fromlist=["x"]).LIBIGL_VERSION,
         "libigl_missing_reason": reason, "gil_limit_seconds": GIL_LIMIT, "runs": runs,
     }
+    report["gil"] = gil_summary(runs)
+    report["auto_decision"] = decide(runs)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "backends.json").write_text(json.dumps(report, indent=1, default=float) + "\n")
+    write_markdown(report, args.out / "backends.md")
+    print(f"wrote {args.out / 'backends.json'} and {args.out / 'backends.md'}", file=sys.stderr)
+    return 0
+
+
+def gil_summary(runs):
+    """Longest libigl call and UI stall per backend on the largest case (or None)."""
     gil_runs = [r for r in runs if r.get("status") == "ok" and r.get("igl")]
     if gil_runs:
         big = max(gil_runs, key=lambda r: r["n_triangles"])
@@ -362,15 +387,10 @@ def main(argv=None):
             f"`{b}`: UI stall {v['ui_stall_max_seconds']:.3f} s (longest SuperLU factor "
             f"{_f(v.get('factor_max_seconds'))} s, GIL released)"
             for b, v in per.items())
-        report["gil"] = {"case": big["case"], "n_triangles": big["n_triangles"], "per_backend": per,
-                         "summary": f"{big['case']} ({big['n_triangles']} triangles): {text}. "
-                                    f"Limit inside the loop: {GIL_LIMIT} s."}
-    report["auto_decision"] = decide(runs)
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "backends.json").write_text(json.dumps(report, indent=1, default=float) + "\n")
-    write_markdown(report, args.out / "backends.md")
-    print(f"wrote {args.out / 'backends.json'} and {args.out / 'backends.md'}", file=sys.stderr)
-    return 0
+        return {"case": big["case"], "n_triangles": big["n_triangles"], "per_backend": per,
+                "summary": f"{big['case']} ({big['n_triangles']} triangles): {text}. "
+                           f"Limit inside the loop: {GIL_LIMIT} s."}
+    return None
 
 
 def decide(runs):
@@ -380,11 +400,13 @@ def decide(runs):
     if not igl:
         return "No igl runs: auto = python."
     over = [r for r in igl if r["igl"]["longest_call_seconds"] > GIL_LIMIT]
-    faster = [r for r in igl if (c := ok.get((r["case"], "python")))
-              and r["backend_calls"].get("factor_seconds", 0) < c["backend_calls"].get("factor_seconds", 0)]
-    s = (f"igl factorizations faster than SuperLU on {len(faster)} of {len(igl)} cases; "
-         f"a single libigl call holds the GIL longer than {GIL_LIMIT} s on "
-         f"{', '.join(r['case'] + ' (' + r['igl']['longest_call'] + ' ' + format(r['igl']['longest_call_seconds'], '.3f') + ' s)' for r in over) or 'no case'}. ")
+    ratios = sorted(r["backend_calls"].get("factor_seconds", 0) / c["backend_calls"]["factor_seconds"]
+                    for r in igl if (c := ok.get((r["case"], "python")))
+                    and c["backend_calls"].get("factor_seconds"))
+    s = (f"Time inside factor(), igl / python: {ratios[0]:.2f}-{ratios[-1]:.2f}x over {len(ratios)} "
+         f"cases (median {ratios[len(ratios) // 2]:.2f}x). " if ratios else "")
+    s += (f"A single libigl call holds the GIL longer than {GIL_LIMIT} s on "
+          f"{', '.join(r['case'] + ' (' + r['igl']['longest_call'] + ' ' + format(r['igl']['longest_call_seconds'], '.3f') + ' s)' for r in over) or 'no case'}. ")
     topo = {b: max((r["backend_calls"].get("topology_seconds", 0) for (c, bb), r in ok.items() if bb == b),
                    default=None) for b in ("python", "igl", "auto")}
     if over:
@@ -392,8 +414,8 @@ def decide(runs):
               "arrays, longest topology build "
               f"{_f(topo['auto'])} s vs numpy {_f(topo['python'])} s) and SciPy SuperLU for every "
               "factorization inside the loop (it releases the GIL); auto then costs what the "
-              "python path costs. Eigen's SimplicialLLT is not faster than SuperLU here "
-              "(supernodal vs simplicial), so nothing is lost by keeping SuperLU.")
+              "python path costs. Eigen's simplicial Cholesky is at best comparable to SuperLU "
+              "(supernodal) and its solves are slower, so keeping SuperLU loses nothing.")
     else:
         s += "No libigl call exceeded the limit."
     return s

@@ -73,27 +73,28 @@ def get_backend(name="auto"):
 
     - ``"python"``: :class:`PythonBackend` (numpy topology, SciPy SuperLU).
     - ``"igl"``: :class:`~.igl_backend.IglBackend` with libigl everywhere, including the
-      factorizations (Eigen SimplicialLLT, SparseLU for indefinite K, via ``min_quad_with_fixed``); ``ValueError`` (with the
-      reason) when libigl does not import.
+      factorizations (Eigen SimplicialLLT, SparseLU for indefinite K, via
+      ``min_quad_with_fixed``); ``ValueError`` (with the reason) when libigl does not import.
     - ``"auto"``: libigl topology, normals and metrics but **SciPy's SuperLU for the
       factorizations** (``IglBackend(factorization="scipy")``, name ``"igl+superlu"``) when
       libigl imports, else :class:`PythonBackend`.
 
     Evidence (``bench/results/backends.json``, ``python bench/backends.py``, 2-core machine,
-    libigl 2.6.3): libigl's ``min_quad_with_fixed_precompute`` holds the GIL for its whole
-    duration -- 0.49 s on bunny_grow (7k triangles), 1.0 s on cylinder (9.6k), 2.2 s on a
-    17k-triangle tube, far over the 100 ms a Blender UI frame may lose inside the iteration
-    loop -- and Eigen's simplicial Cholesky is not faster than SuperLU (supernodal, releases the
-    GIL): total factorization time igl/python 0.93-1.46x on the five cases. So every
-    factorization stays SuperLU. The libigl topology (same arrays, checked attribute by
-    attribute) is built once per solve outside the loop: 0.08 s (longest single call 0.03 s)
-    vs 0.015 s for numpy at 17k triangles, so ``auto`` costs what ``"python"`` costs (within
-    noise) while its deformation is bit-identical; max vertex difference of ``"igl"`` to
-    ``"python"`` is 1.1e-7 of the bounding-box diagonal. (Choosing plain python for ``auto``
+    libigl 2.6.3, nine cases): libigl's ``min_quad_with_fixed_precompute`` holds the GIL for
+    its whole duration -- 0.3 s on tube (3.5k triangles), 0.5-1.6 s on bunny_grow, cactus,
+    cylinder and bar (7-12k), 2.2 s on a 17k-triangle tube, far over the 100 ms a Blender UI
+    frame may lose inside the iteration loop -- and Eigen's simplicial Cholesky is at best
+    comparable to SuperLU (supernodal, releases the GIL): time inside factor() igl/python
+    0.79-1.76x, median 0.97x; igl's solves are slower. So every factorization stays SuperLU.
+    The libigl topology (same arrays, checked attribute by attribute) is built once per solve
+    outside the loop: 0.08 s (longest single call 0.03 s) vs 0.015-0.03 s for numpy at
+    17k triangles, so ``auto`` costs what ``"python"`` costs (within noise) and its
+    deformation is bit-identical to it; the max vertex difference of ``"igl"`` to ``"python"``
+    is 1.1e-7 of the bounding-box diagonal (all nine cases below 1e-6). (Choosing plain python for ``auto``
     instead would be this function's ``return PythonBackend()``; nothing else depends on it.)
 
     ``$PLASTIC_DEFORM_BACKEND`` (``python``/``igl``/``auto``) overrides what ``"auto"``
-      resolves to; explicit names are never overridden.
+    resolves to (the test suite uses it); explicit names are never overridden.
     """
     if name == "auto":
         env = os.environ.get(BACKEND_ENV, "").strip().lower()
