@@ -266,6 +266,12 @@ def write_markdown(report, path):
             f"| {_f(c.get('topology_seconds'))} | {_f(r['peak_memory_mb'], '{:.0f}')} | {longest} "
             f"| {_f(r['ui_stall_max_seconds'])} | {igl.get('superlu_fallback', '-')} "
             f"| {_f(r.get('max_vertex_difference_over_diag'), '{:.1e}')} |")
+    geo = report.get("geometry_ms")
+    if geo:
+        lines += ["", f"## Geometry and metric helpers ({geo['case']}, {geo['n_triangles']} triangles, "
+                  "ms per call)", "", "| helper | numpy | libigl |", "|---|---|---|"]
+        lines += [f"| {k} | {v['numpy_ms']:.1f} | {v['igl_ms']:.1f} |"
+                  for k, v in geo.items() if isinstance(v, dict)]
     g = report.get("gil")
     if g:
         lines += ["", "## GIL", "", g["summary"]]
@@ -298,6 +304,7 @@ def main(argv=None):
                                                     "cases": sorted({r["case"] for r in other["runs"]})})
         report["gil"] = gil_summary(report["runs"])
         report["auto_decision"] = decide(report["runs"])
+        report.setdefault("geometry_ms", geometry_micro())
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "backends.json").write_text(json.dumps(report, indent=1, default=float) + "\n")
         write_markdown(report, args.out / "backends.md")
@@ -360,11 +367,52 @@ def main(argv=None):
     }
     report["gil"] = gil_summary(runs)
     report["auto_decision"] = decide(runs)
+    report["geometry_ms"] = geometry_micro()
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "backends.json").write_text(json.dumps(report, indent=1, default=float) + "\n")
     write_markdown(report, args.out / "backends.md")
     print(f"wrote {args.out / 'backends.json'} and {args.out / 'backends.md'}", file=sys.stderr)
     return 0
+
+
+def geometry_micro(case="tube17k", repeat=5):
+    """Milliseconds per call, numpy (solver/bench code) vs libigl, for the geometry and metric
+    helpers of the backends on one case (outside any solve)."""
+    import numpy as np
+
+    from bench import metrics
+    from plastic_deform.solver.backend import PythonBackend, igl_import_error
+
+    if igl_import_error():
+        return None
+    from plastic_deform.solver.igl_backend import IglBackend
+
+    c = load_case(case)
+    V, F = c.vertices, c.triangles
+    be, py = IglBackend(), PythonBackend()
+
+    def ms(f, n=repeat):
+        f()
+        t = time.perf_counter()
+        for _ in range(n):
+            f()
+        return (time.perf_counter() - t) / n * 1e3
+
+    pairs = {
+        "topology": (lambda: py.topology(F, len(V)), lambda: be.topology(F, len(V))),
+        "face_normals": (lambda: py.face_normals(V, F), lambda: be.face_normals(V, F)),
+        "cotangent_laplacian_vectors": (lambda: metrics.cotangent_laplacian_vectors(V, F),
+                                        lambda: be.cotangent_laplacian_vectors(V, F)),
+        "vertex_areas_voronoi": (lambda: metrics.vertex_areas(V, F), lambda: be.vertex_areas(V, F)),
+        "self_intersections": (lambda: metrics.self_intersections(V, F),
+                               lambda: be.self_intersections(V, F)),
+    }
+    out = {"case": case, "n_triangles": int(len(F))}
+    for name, (a, b) in pairs.items():
+        n = 2 if name == "self_intersections" else repeat
+        out[name] = {"numpy_ms": ms(a, n), "igl_ms": ms(b, n)}
+    out["igl_longest_call"] = be.stats.longest_call()
+    return out
 
 
 def gil_summary(runs):
