@@ -34,8 +34,8 @@ class Settings:
         through large rotations, and halves it down to ``thickness`` as progress stalls.
     landmark_tolerance: landmark distance (bounding-box diagonal = 100) that counts as reached.
     """
-    alpha: float = 1e-3
-    alpha_min: float = 1e-7
+    alpha: float = 1e-6
+    alpha_min: float = 1e-8
     beta: float = 0.0
     thickness: float = 0.003
     thickness_start: float = 0.01
@@ -50,7 +50,8 @@ class Settings:
     trial_newton: int = 12             # ... for each trial step (warm-started from the predictor)
     cg_max_iters: int = 200
     cg_tolerance: float = 1e-6
-    damping: float = 1e-4              # initial Levenberg–Marquardt μ
+    damping: float = 1e-4              # initial Levenberg–Marquardt μ (in the smoothness metric)
+    damping_l2: float = 1e-2           # weight of |p|² in that metric
     max_displacement: float = 0.25     # largest predicted vertex move per iteration (trust region)
     prealign: bool = True              # shape matching of free rigid motions before iterating
     backend: str = "auto"
@@ -130,6 +131,7 @@ class Problem:
     def __init__(self, X, topology, landmarks, targets, weights, fixed, settings, scale, messages):
         n = len(X)
         self.X, self.landmarks, self.targets, self.messages = X, landmarks, targets, messages
+        self.face_component = topology.face_component
         self.scale, self.to_diag100 = scale, 100.0 / scale
         fixed_mask = np.zeros((n, 3), bool)
         fixed_mask[fixed] = True

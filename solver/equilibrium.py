@@ -198,13 +198,14 @@ class Equilibrium:
             self.timings.count("newton")
             d = self._derivatives(x, plastic, hessian=True, project=project)
             g = d["gradient"]
-            dx = self._direction(x, plastic, d, project)
+            dx, factor = self._direction(x, plastic, d, project)
             # Converged when the step is negligible, or when the Newton decrement says the energy
             # is within ~1e-10 of its minimum (soft modes of thin shells move x but not E).
             if np.abs(dx).max() < self.xtol or -(g @ dx) <= 2e-10 * abs(d["energy"]):
                 x = dofs.add(x, dx)
                 converged = True
                 break
+            factor = None
             slope = g @ dx
             step, E0 = 1.0, d["energy"]
             accepted = False
@@ -225,25 +226,27 @@ class Equilibrium:
             x, project = x_new, step < 1.0
         result = EquilibriumResult(x, converged, it)
         if need_sensitivity and converged:
-            # K, B and the factor at the final x: the sensitivity solve needs the exact K.
-            d = self._derivatives(x, plastic, hessian=True, mixed=True)
-            result.derivs = d
-            result.factor = self._factor(d["K"])
+            # The sensitivity solve needs the exact K: the factor of the last Newton step is, to
+            # within that negligible step; after a projected step, factor the exact K anew.
+            result.derivs = self._derivatives(x, plastic, hessian=factor is None, mixed=True)
+            result.factor = factor or self._factor(result.derivs["K"])
         return result
 
     def _direction(self, x, plastic, d, projected):
-        """Newton direction for K of ``d``; falls back to the PSD-projected K (with a tiny shift)
-        when the exact K is singular or gives no descent."""
+        """Newton direction for K of ``d`` and the exact K's factor (None when projected); falls
+        back to the PSD-projected K (with a tiny shift) when the exact K is singular or gives no
+        descent."""
         g = d["gradient"]
         if not projected:
             try:
-                dx = -self._factor(d["K"]).solve(g)
+                factor = self._factor(d["K"])
+                dx = -factor.solve(g)
                 if g @ dx < 0:
-                    return dx
+                    return dx, factor
             except SingularMatrix:
                 pass
             d = self._derivatives(x, plastic, hessian=True, project=True)
         self.timings.count("projected_newton")
         Kp = d["K"]
         shift = 1e-8 * abs(Kp.diagonal()).max()
-        return -self._factor(Kp + shift * sp.identity(Kp.shape[0], format="csr")).solve(g)
+        return -self._factor(Kp + shift * sp.identity(Kp.shape[0], format="csr")).solve(g), None

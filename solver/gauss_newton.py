@@ -119,6 +119,9 @@ class GaussNewton:
         self.p0 = identity_plasticity(len(rest.faces)).ravel()
         self._precond = {}
         self.LtL = (self.L.T @ self.L).tocsr()
+        # LM damping metric: the smoothness norm (+ a little of the L2 norm for the modes L does
+        # not see), so damped steps stay smooth whatever the current α; uniform growth is cheap.
+        self.M = (self.LtL + settings.damping_l2 * sp.diags(self.D)).tocsr()
         self.set_alpha(settings.alpha)
         self.eq = Equilibrium(problem.shell, backend, timings, max_iters=settings.max_newton)
 
@@ -168,17 +171,27 @@ class GaussNewton:
         return Cq.tocsr(), Sw[:, None] * Jr.reshape(3 * k, -1)
 
     def _preconditioner(self, mu):
-        """Factor of A + μ' D with μ' = μ rounded to a half decade: CG absorbs the difference, and
-        the factor is reused while μ stays within the same half decade."""
-        key = round(2 * np.log10(mu))
+        """Factor of A + μ' M with μ' = μ rounded to a decade: CG absorbs the difference, and the
+        factor is reused while μ stays within the same decade."""
+        key = round(np.log10(mu))
         if key not in self._precond:
             if len(self._precond) >= 3:
                 self._precond.pop(next(iter(self._precond)))
             t0 = time.perf_counter()
-            self._precond[key] = self.backend.factor((self.A + 10 ** (key / 2) * sp.diags(self.D)).tocsc())
+            self._precond[key] = self.backend.factor((self.A + 10.0 ** key * self.M).tocsc())
             self.timings.add("factor_regularizer", t0)
             self.timings.count("factor_regularizer")
         return self._precond[key]
+
+    def _remove_uniform_rotation(self, zp):
+        """Equal rotations of all faces of a part leave the shape unchanged (DESIGN §3): the
+        part's orientation belongs to its anchors or rigid DoFs. Truncated CG can leave a
+        component there that nothing penalizes when β = 0; take it out (area-weighted mean)."""
+        comp, area = self.pb.face_component, self.pb.shell.rest.area
+        theta = zp.reshape(-1, 6)[:, 3:]
+        total = np.bincount(comp, weights=area)
+        for k in range(3):
+            theta[:, k] -= (np.bincount(comp, weights=area * theta[:, k]) / total)[comp]
 
     @staticmethod
     def _landmark_transpose(state, Cq, Jr):
@@ -214,7 +227,7 @@ class GaussNewton:
 
         def H(z):
             out = J_lT(J_l(z)[0])
-            out[:n_p] += self.A @ z[:n_p] + mu * self.D * z[:n_p]
+            out[:n_p] += self.A @ z[:n_p] + mu * (self.M @ z[:n_p])
             out[n_p:] += mu * z[n_p:]
             return out
 
@@ -228,6 +241,7 @@ class GaussNewton:
         self.timings.count("cg", iters)
         if z is None:
             return None
+        self._remove_uniform_rotation(z[:n_p])
         Jz, dy = J_l(z)
         zp = z[:n_p]
         self.timings.add("linear_solves", t0)

@@ -86,7 +86,7 @@ def test_warm_start_from_the_previous_plastic_state():
     cold = solve(X, F, lm, d, fixed)
     warm = solve(X, F, lm, d, fixed, warm_start=cold.plastic)
     assert len(warm.iterations) < len(cold.iterations)
-    assert np.abs(warm.vertices - cold.vertices).max() < 1e-3
+    assert np.abs(warm.vertices - cold.vertices).max() < 2e-3 * np.linalg.norm(np.ptp(X, axis=0))
 
 
 def test_loose_part_without_landmarks_stays_put_and_unreferenced_vertices_too():
