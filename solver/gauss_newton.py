@@ -302,7 +302,6 @@ class GaussNewton:
         history = [self._report(0, state, res, phi, 0.0, clock)]
         progress(history[-1], self.positions(state.x, motions))
         mu, reach = s.damping, s.max_displacement
-        previous_decrease = np.inf
         for index in range(1, s.max_iters + 1):
             while True:
                 if cancel():
@@ -355,7 +354,7 @@ class GaussNewton:
             history.append(self._report(index, state, res, phi, float(np.abs(zp).max()), clock))
             progress(history[-1], self.positions(state.x, state.motions))
             reached = self._landmarks_reached(history[-1])
-            if decrease < s.continuation or phi <= 1e-16 * history[0].objective:
+            if decrease < s.tolerance or phi <= 1e-16 * history[0].objective:
                 # Continuation: a thick shell and a large α find the smooth, global deformation
                 # (e.g. uniform growth) without buckling on the way; when progress stalls, the
                 # shell is thinned toward `thickness`, then α lowered until the landmarks are
@@ -366,13 +365,6 @@ class GaussNewton:
                 state = changed
                 res = self.residual(state.p, state.x, state.motions)
                 phi = self.objective(res)
-                previous_decrease = np.inf
-                continue
-            # Two small decreases in a row: one can come from a heavily damped step.
-            stalled = decrease < s.tolerance and previous_decrease < s.tolerance
-            previous_decrease = decrease
-            if stalled:
-                return state, history, "objective converged", True, False
         if self._landmarks_reached(history[-1]):
             return state, history, "landmarks reached", True, False
         return state, history, "iteration cap", False, False

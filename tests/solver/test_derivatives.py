@@ -81,22 +81,16 @@ def test_second_form_matches_eq12_and_derivatives(mesh):
     for t in [0, 5, 9]:
         for e in range(3):
             verts = list(F[t]) + [topo.opposite[t, e]]
-            def II(y):
+
+            def local(y, what):
                 xx = x.copy()
                 for k, v in enumerate(verts):
                     if v >= 0:
                         xx[v] = y[k]
-                return SecondForm(xx, F, topo.opposite, with_hessian=False).II[t, e]
+                return getattr(SecondForm(xx, F, topo.opposite, with_hessian=False), what)[t, e]
             loc = np.array([x[v] if v >= 0 else np.zeros(3) for v in verts])
-            fd = central(II, loc)
-            np.testing.assert_allclose(fd, sf.grad[t, e], atol=1e-7)
-            def grad(y):
-                xx = x.copy()
-                for k, v in enumerate(verts):
-                    if v >= 0:
-                        xx[v] = y[k]
-                return SecondForm(xx, F, topo.opposite, with_hessian=False).grad[t, e]
-            fdH = central(grad, loc)
+            np.testing.assert_allclose(central(lambda y: local(y, "II"), loc), sf.grad[t, e], atol=1e-7)
+            fdH = central(lambda y: local(y, "grad"), loc)
             mask = np.repeat([v >= 0 for v in verts], 3)
             np.testing.assert_allclose(fdH[np.ix_(mask, mask)], sf.hess[t, e][np.ix_(mask, mask)], atol=1e-6)
 
