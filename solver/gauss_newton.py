@@ -63,6 +63,26 @@ class State:
         self.motions = motions
 
 
+class _SplitFactor:
+    """Factor of a regularizer-shaped (6m x 6m) matrix: stretch and rotation DoFs do not couple
+    (L transports U among stretches and θ among rotations), and the three rotation components
+    share one scalar m x m block. Factoring 3m + m unknowns instead of 6m saves most of the
+    time and memory."""
+
+    def __init__(self, backend, P):
+        m = P.shape[0] // 6
+        self.s = (6 * np.arange(m)[:, None] + np.arange(3)).ravel()
+        self.t = 6 * np.arange(m) + 3
+        self.stretch = backend.factor(P[self.s][:, self.s])
+        self.rotation = backend.factor(P[self.t][:, self.t])
+
+    def solve(self, b):
+        out = np.empty_like(b)
+        out[self.s] = self.stretch.solve(b[self.s])
+        out.reshape(-1, 6)[:, 3:] = self.rotation.solve(b.reshape(-1, 6)[:, 3:])
+        return out
+
+
 @dataclass
 class Step:
     """A GN/LM step z = (zp, zr) with its predicted displacement dy = -K⁻¹B zp and linear model
@@ -175,10 +195,10 @@ class GaussNewton:
         factor is reused while μ stays within the same decade."""
         key = round(np.log10(mu))
         if key not in self._precond:
-            if len(self._precond) >= 3:
+            if len(self._precond) >= 2:
                 self._precond.pop(next(iter(self._precond)))
             t0 = time.perf_counter()
-            self._precond[key] = self.backend.factor((self.A + 10.0 ** key * self.M).tocsc())
+            self._precond[key] = _SplitFactor(self.backend, (self.A + 10.0 ** key * self.M).tocsr())
             self.timings.add("factor_regularizer", t0)
             self.timings.count("factor_regularizer")
         return self._precond[key]
