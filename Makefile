@@ -4,7 +4,7 @@ VENV      := .venv
 VENV_NP2  := .venv-np2
 SITE       = lib/python3.11/site-packages
 
-.PHONY: demo test test-np1 test-np2 bench clean
+.PHONY: demo demo-cli test test-np1 test-np2 test-all extension bench clean
 
 # A venv for one requirements file; the repository root is importable as `plastic_deform`
 # through a symlink farm + .pth file (the root *is* the extension package).
@@ -24,13 +24,29 @@ $(VENV)/.requirements: requirements/py311-np1.txt
 $(VENV_NP2)/.requirements: requirements/py311-np2.txt
 	$(call make_venv,$(VENV_NP2),$<)
 
+# The demo in Blender (bpy module): grow the bunny through the add-on's operators, save
+# out/demo.blend (shape key "Plastic Deform") and render out/demo.png (before | after).
 demo: $(VENV)/.requirements
+	$(VENV)/bin/python tools/demo.py --out out
+
+# The same solve with the command line only (no Blender).
+demo-cli: $(VENV)/.requirements
 	mkdir -p out
 	$(VENV)/bin/python -m plastic_deform.solver solve \
-	    $(CURDIR)/solver/data/bunny.off solver/data/bunny_grow.json \
+	    tools/demo/bunny.off tools/demo/bunny_grow.json \
 	    -o out/demo.obj --report out/demo_report.json
 
 test: test-np1 test-np2
+
+# Everything, including the tests marked `slow` that `make test` deselects (none at the moment:
+# the package build + install test takes ~1 min with cached wheels and runs in `make test`).
+test-all: $(VENV)/.requirements $(VENV_NP2)/.requirements
+	$(VENV)/bin/python -m pytest -q tests
+	$(VENV_NP2)/bin/python -m pytest -q tests/solver
+
+# One installable zip per platform in dist/ (wheels cached in wheels/), validated.
+extension: $(VENV)/.requirements
+	$(VENV)/bin/python tools/build_extension.py --out dist
 
 test-np1: $(VENV)/.requirements
 	$(VENV)/bin/python -m pytest -q tests
@@ -42,4 +58,4 @@ bench: $(VENV)/.requirements
 	$(VENV)/bin/python bench/run.py
 
 clean:
-	rm -rf $(VENV) $(VENV_NP2) out
+	rm -rf $(VENV) $(VENV_NP2) out build dist

@@ -1,0 +1,379 @@
+"""The Plastic Deform demo in Blender: the paper's growing bunny (Fig. 17c), solved through the add-on.
+
+    .venv/bin/python tools/demo.py [--out DIR] [--samples N] [--no-render]        # bpy module (make demo)
+    blender -b --factory-startup --python tools/demo.py -- [--out DIR] ...        # a real Blender 4.2+
+
+Steps, all through the add-on's own operators: import ``tools/demo/bunny.off`` (a small OFF
+reader, numpy -> ``mesh.from_pydata``), register the add-on from this checkout, Edit Mode, select
+the ear tips and the foot anchor with bmesh, ``plastic_deform.add_landmarks()``, set the anchor
+flag on the foot's landmark, move the ear Empties to their targets (from
+``tools/demo/bunny_grow.json``; the second ear's target is the same 1.5x growth about the anchor),
+``plastic_deform.solve('EXEC_DEFAULT')`` (prints one line per iteration). Then it saves
+``out/demo.blend`` (shape key "Plastic Deform") and renders ``out/demo.png`` with Cycles on the
+CPU: before (shape key at 0) on the left, after (key at 1, colored by the "Plastic Stretch"
+attribute: red = grown) on the right; orange spheres are the landmark vertices, green spheres
+their targets, the blue sphere the anchor.
+
+In a real Blender the solver needs scipy: point PLASTIC_DEFORM_SITE at a Python 3.11
+site-packages that has it (e.g. ``.venv/lib/python3.11/site-packages``); it is appended to
+sys.path so Blender's own numpy wins.
+"""
+
+import argparse
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+REPO = os.path.dirname(HERE)
+MESH = os.path.join(HERE, "demo", "bunny.off")
+LANDMARKS = os.path.join(HERE, "demo", "bunny_grow.json")
+SECOND_EAR = 1207  # tip of the other ear (highest vertex of the second ear cluster)
+SCALE = 1.5  # the growth of bunny_grow.json: target = anchor + 1.5 (ear - anchor)
+
+if "bpy" not in sys.modules:  # the bpy module: keep the user's Blender config untouched
+    os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="plastic_deform_demo_"))
+
+import bpy  # noqa: E402
+import bmesh  # noqa: E402  (the bpy module makes bmesh importable only after bpy)
+import numpy as np  # noqa: E402
+from mathutils import Matrix, Vector  # noqa: E402
+
+
+def parse_args():
+    argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else (
+        sys.argv[1:] if not bpy.app.binary_path else [])
+    p = argparse.ArgumentParser(description="Plastic Deform demo: grow the bunny, render before/after")
+    p.add_argument("--out", default=os.path.join(REPO, "out"), help="output directory (default out/)")
+    p.add_argument("--samples", type=int, default=16, help="Cycles samples (default 16)")
+    p.add_argument("--resolution", type=int, nargs=2, default=(960, 540), metavar=("W", "H"))
+    p.add_argument("--max-iters", type=int, default=None, help="cap the solver iterations")
+    p.add_argument("--no-render", action="store_true", help="solve and save the .blend only")
+    p.add_argument("--single-ear", action="store_true", help="only the landmark of bunny_grow.json")
+    return p.parse_args(argv)
+
+
+def import_addon():
+    """``plastic_deform`` from this checkout: the venv has it on sys.path (a .pth symlink farm);
+    in a real Blender build the same symlink farm in a temp dir."""
+    try:
+        import plastic_deform
+    except ImportError:
+        farm = tempfile.mkdtemp(prefix="plastic_deform_path_")
+        os.symlink(REPO, os.path.join(farm, "plastic_deform"))
+        sys.path.insert(0, farm)
+        site = os.environ.get("PLASTIC_DEFORM_SITE")
+        if site:
+            sys.path.append(site)
+        import plastic_deform
+    return plastic_deform
+
+
+def read_off(path):
+    """(vertices (n, 3) float, faces: list of index lists) of an OFF file (comments allowed)."""
+    with open(path, encoding="utf-8") as f:
+        tokens = [t for line in f for t in line.split("#", 1)[0].split()]
+    if not tokens or not tokens[0].endswith("OFF"):
+        raise ValueError(f"{path}: not an OFF file")
+    pos = 1
+    nv, nf = int(tokens[pos]), int(tokens[pos + 1])
+    pos += 3
+    verts = np.array(tokens[pos:pos + 3 * nv], dtype=np.float64).reshape(nv, 3)
+    pos += 3 * nv
+    faces = []
+    for _ in range(nf):
+        k = int(tokens[pos])
+        faces.append([int(t) for t in tokens[pos + 1:pos + 1 + k]])
+        pos += 1 + k
+    return verts, faces
+
+
+def new_object(name, verts, faces):
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata(verts.tolist(), [], faces)
+    mesh.validate()
+    mesh.update()
+    obj = bpy.data.objects.new(name, mesh)
+    bpy.context.scene.collection.objects.link(obj)
+    return obj
+
+
+def select_only(obj):
+    for o in bpy.context.view_layer.objects:
+        o.select_set(False)
+    obj.select_set(True)
+    bpy.context.view_layer.objects.active = obj
+
+
+def add_landmarks(obj, vertices):
+    """The artist's way: Edit Mode, select the vertices (bmesh), Add Landmarks."""
+    select_only(obj)
+    bpy.ops.object.mode_set(mode='EDIT')
+    bm = bmesh.from_edit_mesh(obj.data)
+    wanted = set(vertices)
+    for v in bm.verts:
+        v.select = v.index in wanted
+    bm.select_flush(True)
+    bmesh.update_edit_mesh(obj.data)
+    assert bpy.ops.plastic_deform.add_landmarks() == {'FINISHED'}
+    bpy.ops.object.mode_set(mode='OBJECT')
+    from plastic_deform.operators import data
+    return {e.plastic_landmark.vertex: e for e in data.landmark_empties(obj)}
+
+
+# ---------------------------------------------------------------------------------------------
+# Scene dressing for the picture
+
+
+def material(name, color, emission=0.0, roughness=0.5, attribute=None):
+    mat = bpy.data.materials.new(name)
+    mat.use_nodes = True
+    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    bsdf = nodes["Principled BSDF"]
+    bsdf.inputs["Base Color"].default_value = (*color, 1.0)
+    bsdf.inputs["Roughness"].default_value = roughness
+    if emission:
+        bsdf.inputs["Emission Color"].default_value = (*color, 1.0)
+        bsdf.inputs["Emission Strength"].default_value = emission
+    if attribute:  # face colors written by the solve, softened toward white
+        attr = nodes.new("ShaderNodeAttribute")
+        attr.attribute_name = attribute
+        mix = nodes.new("ShaderNodeMix")
+        mix.data_type = 'RGBA'
+        mix.inputs["Factor"].default_value = 0.15
+        links.new(attr.outputs["Color"], mix.inputs["A"])
+        mix.inputs["B"].default_value = (1.0, 1.0, 1.0, 1.0)
+        links.new(mix.outputs["Result"], bsdf.inputs["Base Color"])
+    return mat
+
+
+def marker(name, location, radius, mat):
+    mesh = bpy.data.meshes.new(name)
+    bm = bmesh.new()
+    bmesh.ops.create_uvsphere(bm, u_segments=24, v_segments=12, radius=radius)
+    for f in bm.faces:
+        f.smooth = True
+    bm.to_mesh(mesh)
+    bm.free()
+    obj = bpy.data.objects.new(name, mesh)
+    obj.location = location
+    obj.data.materials.append(mat)
+    bpy.context.scene.collection.objects.link(obj)
+    return obj
+
+
+def shade_smooth(obj):
+    obj.data.polygons.foreach_set("use_smooth", [True] * len(obj.data.polygons))
+
+
+def world_points(obj, local):
+    m = np.array(obj.matrix_world)
+    return local @ m[:3, :3].T + m[:3, 3]
+
+
+def dress(obj, before, offset, rest_world, target_world, anchor_world, solved_world, radius):
+    scene = bpy.context.scene
+    shade_smooth(obj)
+    shade_smooth(before)
+    obj.data.materials.append(material("After", (0.8, 0.8, 0.8), roughness=0.45, attribute="Plastic Stretch"))
+    before.data.materials.clear()
+    before.data.materials.append(material("Before", (0.32, 0.45, 0.65), roughness=0.45))
+
+    m_land = material("Landmark", (1.0, 0.45, 0.05), emission=0.6)
+    m_target = material("Target", (0.1, 0.85, 0.2), emission=0.6)
+    m_anchor = material("Anchor", (0.1, 0.35, 1.0), emission=0.6)
+    for i, (p, t) in enumerate(zip(rest_world, target_world)):
+        marker(f"Before Landmark {i}", Vector(p) + offset, radius, m_land)
+        marker(f"Before Target {i}", Vector(t) + offset, radius, m_target)
+        marker(f"After Target {i}", Vector(t), radius * 1.15, m_target)
+    marker("Before Anchor", Vector(anchor_world) + offset, radius, m_anchor)
+    marker("After Anchor", Vector(anchor_world), radius, m_anchor)
+
+    # Frame both bunnies (the grown one from its solved vertices) and the targets.
+    pts = np.vstack([solved_world, world_points(before, np.array(
+        [v.co for v in before.data.vertices])), target_world, target_world + np.array(offset)])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    floor_z = lo[2]
+    size = float((hi - lo).max())
+    m_text = material("Label", (0.01, 0.01, 0.012), roughness=1.0)
+    for text, ob in (("Before", before), ("After: ears on the green targets", obj)):
+        xs = world_points(ob, np.array([v.co for v in ob.data.vertices]))[:, 0] if ob is before \
+            else solved_world[:, 0]
+        curve = bpy.data.curves.new(text, 'FONT')
+        curve.body = text
+        curve.align_x = 'CENTER'
+        curve.size = 0.045 * size
+        curve.extrude = 0.004 * size
+        label = bpy.data.objects.new(f"Label {text.split(':')[0]}", curve)
+        label.location = ((xs.min() + xs.max()) / 2, lo[1] - 0.12 * size, floor_z + 0.004 * size)
+        label.rotation_euler = (math.radians(90), 0, 0)
+        label.data.materials.append(m_text)
+        scene.collection.objects.link(label)
+    lo[1] -= 0.12 * size
+    center = (lo + hi) / 2
+    bpy.ops.mesh.primitive_plane_add(size=200 * (hi - lo).max(), location=(center[0], center[1], floor_z))
+    floor = bpy.context.object
+    floor.name = "Floor"
+    floor.data.materials.append(material("Floor", (0.8, 0.8, 0.8), roughness=0.9))
+
+    cam_data = bpy.data.cameras.new("Camera")
+    cam_data.lens = 50
+    cam = bpy.data.objects.new("Camera", cam_data)
+    scene.collection.objects.link(cam)
+    width, height = hi[0] - lo[0], hi[2] - lo[2]
+    aspect = scene.render.resolution_x / scene.render.resolution_y
+    fov = 2 * math.atan(cam_data.sensor_width / (2 * cam_data.lens))  # horizontal
+    dist = 1.3 * max(width, height * aspect) / (2 * math.tan(fov / 2)) + (hi[1] - lo[1]) / 2
+    elev = math.radians(12)
+    cam.location = Vector((center[0], center[1] - dist * math.cos(elev), center[2] + dist * math.sin(elev)))
+    direction = Vector(center) - cam.location
+    cam.rotation_euler = direction.to_track_quat('-Z', 'Y').to_euler()
+    scene.camera = cam
+
+    for name, energy, loc in (("Key", 120, (-1.0, -1.2, 1.3)), ("Fill", 40, (1.3, -0.8, 0.6)),
+                              ("Rim", 80, (0.3, 1.5, 1.2))):
+        light = bpy.data.lights.new(name, 'AREA')
+        light.size = 0.5 * size
+        light.energy = energy * size * size
+        lobj = bpy.data.objects.new(name, light)
+        lobj.location = Vector(center) + size * Vector(loc)
+        lobj.rotation_euler = (Vector(center) - lobj.location).to_track_quat('-Z', 'Y').to_euler()
+        scene.collection.objects.link(lobj)
+
+    world = bpy.data.worlds.new("World")
+    world.use_nodes = True
+    world.node_tree.nodes["Background"].inputs["Color"].default_value = (0.9, 0.92, 0.95, 1.0)
+    world.node_tree.nodes["Background"].inputs["Strength"].default_value = 0.25
+    scene.world = world
+
+
+def setup_render(scene, samples, resolution):
+    scene.render.engine = 'CYCLES'
+    scene.cycles.device = 'CPU'
+    scene.cycles.samples = samples
+    scene.cycles.use_adaptive_sampling = True
+    scene.cycles.max_bounces = 4
+    try:
+        import _cycles
+        oidn = bool(getattr(_cycles, "with_openimagedenoise", False))
+    except ImportError:
+        oidn = False
+    scene.cycles.use_denoising = oidn
+    if oidn:
+        scene.cycles.denoiser = 'OPENIMAGEDENOISE'
+    scene.render.resolution_x, scene.render.resolution_y = resolution
+    scene.render.resolution_percentage = 100
+    scene.render.image_settings.file_format = 'PNG'
+    scene.render.image_settings.color_mode = 'RGB'
+    scene.view_settings.view_transform = 'AgX' if 'AgX' in [
+        t.identifier for t in scene.view_settings.bl_rna.properties['view_transform'].enum_items] else 'Filmic'
+    return oidn
+
+
+def main():
+    args = parse_args()
+    t0 = time.perf_counter()
+    os.makedirs(args.out, exist_ok=True)
+    plastic_deform = import_addon()
+    if not hasattr(bpy.types, "PLASTIC_DEFORM_OT_solve"):
+        plastic_deform.register()
+    bpy.ops.wm.read_homefile(use_empty=True)
+    scene = bpy.context.scene
+
+    verts, faces = read_off(MESH)
+    with open(LANDMARKS, encoding="utf-8") as f:
+        spec = json.load(f)
+    anchor = spec["fixed"][0]
+    pulls = {lm["vertex"]: np.array(lm["target"], np.float64) for lm in spec["landmarks"]}
+    if not args.single_ear:
+        pulls[SECOND_EAR] = verts[anchor] + SCALE * (verts[SECOND_EAR] - verts[anchor])
+
+    # The bunny is y-up and ~0.15 units tall: stand it up in Blender's z-up world at 10x. The
+    # solver works in the object's own space; the Empties are mapped through its inverse matrix.
+    obj = new_object("Bunny", verts, faces)
+    obj.rotation_euler = (math.radians(90), 0, 0)
+    obj.scale = (10, 10, 10)
+    bpy.context.view_layer.update()
+    print(f"Plastic Deform demo: {MESH}: {len(verts)} vertices, {len(faces)} faces", flush=True)
+
+    empties = add_landmarks(obj, [anchor, *pulls])
+    empties[anchor].plastic_landmark.anchor = True
+    mw = np.array(obj.matrix_world)
+    for v, target in pulls.items():
+        empties[v].location = Vector(mw[:3, :3] @ target + mw[:3, 3])
+    for name, value in spec.get("settings", {}).items():
+        setattr(obj.plastic_deform, name, value)
+    if args.max_iters:
+        obj.plastic_deform.max_iters = args.max_iters
+    print(f"landmarks: {sorted(pulls)} -> targets, anchor: {anchor}; settings "
+          f"{spec.get('settings', {})}", flush=True)
+
+    select_only(obj)
+    t_solve = time.perf_counter()
+    status = bpy.ops.plastic_deform.solve('EXEC_DEFAULT')
+    t_solve = time.perf_counter() - t_solve
+    keys = obj.data.shape_keys
+    if status != {'FINISHED'} or keys is None or keys.key_blocks.get("Plastic Deform") is None:
+        raise SystemExit("demo: the solve failed (see the message above)")
+    key = keys.key_blocks["Plastic Deform"]
+    solved = np.empty(len(key.data) * 3, np.float32)
+    key.data.foreach_get("co", solved)
+    solved = solved.reshape(-1, 3).astype(np.float64)
+    reached = {v: float(np.linalg.norm(solved[v] - t)) for v, t in pulls.items()}
+    print(f"solved in {t_solve:.1f} s; landmark distance to target (object units): "
+          + ", ".join(f"v{v} {d:.2e}" for v, d in reached.items()), flush=True)
+
+    # Before: a copy with its own mesh and shape keys, key at 0, to the left.
+    rest_world = world_points(obj, np.array([verts[v] for v in pulls]))
+    target_world = world_points(obj, np.array(list(pulls.values())))
+    anchor_world = world_points(obj, verts[anchor][None])[0]
+    solved_world = world_points(obj, solved)
+    before = obj.copy()
+    before.data = obj.data.copy()
+    before.name = "Bunny Before"
+    scene.collection.objects.link(before)
+    before.data.shape_keys.key_blocks["Plastic Deform"].value = 0.0
+    before.data.attributes.remove(before.data.attributes["Plastic Stretch"])
+    width = solved_world[:, 0].max() - solved_world[:, 0].min()
+    offset = Vector((-1.15 * width, 0, 0))
+    before.location = before.location + offset
+    bpy.context.view_layer.update()
+    dress(obj, before, offset, rest_world, target_world, anchor_world, solved_world,
+          radius=0.016 * float(np.linalg.norm(solved_world.max(0) - solved_world.min(0))))
+    oidn = setup_render(scene, args.samples, args.resolution)
+    select_only(obj)
+
+    blend = os.path.join(args.out, "demo.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=blend, check_existing=False)
+    print(f"saved {blend}", flush=True)
+    if not args.no_render:
+        t_render = time.perf_counter()
+        png = os.path.join(args.out, "demo.png")
+        scene.render.filepath = png
+        bpy.ops.render.render(write_still=True)
+        print(f"rendered {png} ({args.resolution[0]}x{args.resolution[1]}, {args.samples} samples, "
+              f"denoise {'on' if oidn else 'off'}) in {time.perf_counter() - t_render:.1f} s", flush=True)
+    print(f"demo done in {time.perf_counter() - t0:.1f} s", flush=True)
+
+
+if __name__ == "__main__":
+    code = 0
+    try:
+        main()
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 1
+        if not isinstance(exc.code, int):
+            print(exc.code, file=sys.stderr)
+    except Exception:
+        import traceback
+        traceback.print_exc()
+        code = 1
+    if not bpy.app.binary_path or bpy.app.background:
+        # The bpy 4.2 module segfaults in its exit destructors once an add-on registered
+        # callbacks (see tests/blender/conftest.py); leave with our own status.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
