@@ -14,6 +14,10 @@ from ..solver import PlasticState, SolverError
 
 STATE = "plastic_deform_state"  # mesh ID property: (m, 6) plastic state, flattened
 STATE_TRIS = "plastic_deform_tris"  # fingerprint of the loop triangles the state belongs to
+STATE_ALPHA = "plastic_deform_alpha"  # smoothness weight the state's continuation reached
+STATE_THICKNESS = "plastic_deform_thickness"  # shell thickness it reached (fraction of the size)
+STATE_KEY = "plastic_deform_key"  # shape key holding the shape that state produced
+STATE_SHAPE = "plastic_deform_shape"  # fingerprint of topology + Basis when that key was written
 STRETCH = "Plastic Stretch"  # face color attribute: red grows, blue shrinks, white unchanged
 
 
@@ -188,17 +192,41 @@ def gather(obj, **overrides):
         weights=np.array([pulls[v][2] for v in order], np.float64),
         fixed=np.array(sorted(fixed), np.int64), empties=[pulls[v][0].name for v in order],
         settings=settings.solver_settings(**overrides),
-        warm_start=saved_state(mesh, tris) if settings.warm_start else None,
+        warm_start=saved_state(mesh, tris, topo, verts) if settings.warm_start else None,
         topology=topo, diag=float(np.linalg.norm(hi - lo)) or 1.0,
         scale=float(abs(np.linalg.det(m[:3, :3])) ** (1.0 / 3.0)),
         key_name=settings.key_name or "Plastic Deform", new_key=settings.new_key)
 
 
-def saved_state(mesh, tris):
-    """The plastic state of the last solve, if it belongs to these triangles."""
+def saved_state(mesh, tris, topo=None, verts=None):
+    """The plastic state of the last solve, if it belongs to these triangles, with the α and
+    thickness its continuation reached and, while the shape key it wrote still exists and the
+    topology and Basis are those it was solved on, that key's coordinates as the starting shape
+    (thin shells have several equilibria: starting there finds the same one)."""
     if STATE not in mesh or mesh.get(STATE_TRIS) != _digest(tris):
         return None
-    return PlasticState.from_array(np.array(mesh[STATE], np.float64).reshape(-1, 6))
+    alpha, thickness = mesh.get(STATE_ALPHA), mesh.get(STATE_THICKNESS)
+    state = PlasticState.from_array(np.array(mesh[STATE], np.float64).reshape(-1, 6),
+                                    None if alpha is None else float(alpha),
+                                    None if thickness is None else float(thickness))
+    keys = mesh.shape_keys
+    key = keys.key_blocks.get(mesh.get(STATE_KEY, "")) if keys else None
+    if key is not None and key != keys.reference_key:
+        topo = topology(mesh) if topo is None else topo
+        verts = base_coords(mesh) if verts is None else verts
+        if mesh.get(STATE_SHAPE) == _shape_digest(topo, verts):
+            state.vertices = key_coords(key)
+    return state
+
+
+def _shape_digest(topo, verts):
+    return _digest(np.frombuffer(topo.encode(), np.uint8), np.asarray(verts, np.float32))
+
+
+def key_coords(key):
+    co = np.empty(len(key.data) * 3, np.float32)
+    key.data.foreach_get("co", co)
+    return co.reshape(-1, 3).astype(np.float64)
 
 
 def find(problem):
@@ -217,25 +245,43 @@ def find(problem):
     return obj
 
 
-def write(problem, result):
-    """Write ``result`` as a shape key relative to Basis and keep its plastic state on the mesh.
-    Returns the key name."""
+def write_key(problem, vertices, key_name=None):
+    """Write ``vertices`` into the result shape key (relative to Basis, value 1, made active):
+    ``key_name`` if given (an existing key), else the problem's key -- a new one per solve with
+    *New Key per Solve*. Returns the key."""
     obj = find(problem)
     mesh = obj.data
     if mesh.shape_keys is None:
         obj.shape_key_add(name="Basis", from_mix=False)
     keys = mesh.shape_keys
-    key = None if problem.new_key else keys.key_blocks.get(problem.key_name)
+    key = keys.key_blocks.get(key_name) if key_name else (
+        None if problem.new_key else keys.key_blocks.get(problem.key_name))
     if key is None or key == keys.reference_key:
         key = obj.shape_key_add(name=problem.key_name, from_mix=False)
     key.relative_key = keys.reference_key
-    key.data.foreach_set("co", np.asarray(result.vertices, np.float32).ravel())
+    key.data.foreach_set("co", np.asarray(vertices, np.float32).ravel())
     key.value = 1.0
     obj.active_shape_key_index = keys.key_blocks.find(key.name)
+    mesh.update()
+    return key
 
-    state = np.asarray(result.plastic.as_array(), np.float64)
+
+def write(problem, result, key_name=None):
+    """Write ``result`` as a shape key relative to Basis (see :func:`write_key`) and keep its
+    plastic state on the mesh, with the α and thickness it reached. Returns the key name."""
+    key = write_key(problem, result.vertices, key_name)
+    mesh = key.id_data.user  # the Key datablock belongs to this mesh
+    plastic = result.plastic
+    state = np.asarray(plastic.as_array(), np.float64)
     mesh[STATE] = state.ravel()
     mesh[STATE_TRIS] = _digest(problem.triangles)
+    for name, value in ((STATE_ALPHA, plastic.alpha), (STATE_THICKNESS, plastic.thickness)):
+        if value is None:
+            mesh.pop(name, None)
+        else:
+            mesh[name] = float(value)
+    mesh[STATE_KEY] = key.name
+    mesh[STATE_SHAPE] = _shape_digest(problem.topology, problem.vertices)
     _write_stretch(mesh, problem.polygons, state)
     mesh.update()
     return key.name

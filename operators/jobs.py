@@ -2,7 +2,9 @@
 
 The worker never touches bpy. ``pump()`` runs on the main thread (the modal operator's timer
 calls it; headless code and tests call it directly): it drains the queues, records progress and
-writes finished results.
+writes finished results. With ``preview=True`` (the modal Solve) it also writes the newest
+iterate into the result shape key, so the viewport shows the solve converging; a solve that does
+not finish (cancel, failure, refused result) puts the keys back as they were.
 """
 
 import queue
@@ -10,6 +12,7 @@ import threading
 import time
 
 import bpy
+import numpy as np
 
 from . import data
 
@@ -17,9 +20,54 @@ _jobs = {}  # object session_uid -> running Job
 last = {}  # object session_uid -> (level, message) of the last finished job, for the panel
 
 
+class _KeySnapshot:
+    """The shape keys of the solved mesh before the first preview write, to put back."""
+
+    def __init__(self, obj, problem):
+        keys = obj.data.shape_keys
+        self.had_keys = keys is not None
+        self.active = obj.active_shape_key_index
+        key = None if problem.new_key or keys is None else keys.key_blocks.get(problem.key_name)
+        if key is not None and key == keys.reference_key:
+            key = None
+        self.existing = key is not None  # preview overwrites this key; else it adds one
+        self.key_name = key.name if key is not None else None
+        if key is not None:
+            self.coords = data.key_coords(key)
+            self.value, self.relative = key.value, key.relative_key.name
+
+    def restore(self, obj):
+        keys = obj.data.shape_keys
+        if keys is None:
+            return
+        key = keys.key_blocks.get(self.key_name) if self.key_name else None
+        if key is not None and not self.existing:
+            obj.shape_key_remove(key)
+            keys = obj.data.shape_keys
+            if not self.had_keys and len(keys.key_blocks) == 1 and np.array_equal(
+                    data.key_coords(keys.reference_key), _vertex_coords(obj.data)):
+                obj.shape_key_clear()  # the Basis the preview added, unchanged: drop it too
+        elif key is not None:
+            key.data.foreach_set("co", self.coords.astype(np.float32).ravel())
+            key.value = self.value
+            key.relative_key = keys.key_blocks.get(self.relative, keys.reference_key)
+        if obj.data.shape_keys is not None:
+            obj.active_shape_key_index = min(self.active, len(obj.data.shape_keys.key_blocks) - 1)
+        obj.data.update()
+
+
+def _vertex_coords(mesh):
+    co = np.empty(len(mesh.vertices) * 3, np.float32)
+    mesh.vertices.foreach_get("co", co)
+    return co.reshape(-1, 3).astype(np.float64)
+
+
 class Job:
-    def __init__(self, problem):
+    def __init__(self, problem, preview=False):
         self.problem = problem
+        self.preview = preview  # write intermediate iterates into the shape key (pump())
+        self._snapshot = None  # shape keys before the first preview write
+        self.previewed = 0  # iterates written so far
         self.queue = queue.Queue()
         self.cancel = threading.Event()
         self.history = []  # iteration dicts, in order, with "elapsed" added
@@ -39,8 +87,9 @@ class Job:
         return time.perf_counter() - self.started
 
     def _work(self):
-        def progress(iteration, _vertices):
-            self.queue.put(("iteration", dict(iteration.as_dict(), elapsed=self.elapsed())))
+        def progress(iteration, vertices):
+            self.queue.put(("iteration", dict(iteration.as_dict(), elapsed=self.elapsed()),
+                            vertices if self.preview else None))
 
         try:
             self.queue.put(("done", solve_problem(self.problem, progress, self.cancel)))
@@ -49,19 +98,45 @@ class Job:
 
     def pump(self):
         """Apply what the worker sent so far (main thread only). Returns True once done."""
+        newest = None
         while not self.done:
             try:
-                kind, payload = self.queue.get_nowait()
+                kind, payload, *rest = self.queue.get_nowait()
             except queue.Empty:
                 break
             if kind == "iteration":
                 self.history.append(payload)
+                newest = rest[0] if rest[0] is not None else newest
             elif kind == "done":
                 self._finish(payload)
             else:
                 obj = bpy.data.objects.get(self.problem.name)
                 self._end("failed", 'ERROR', str(data.explain(obj, self.problem, payload)))
+        if newest is not None and not self.done:
+            self._show(newest)
         return self.done
+
+    def _show(self, vertices):
+        """Write an intermediate iterate into the result key (skipped while the object cannot
+        take it: renamed, deleted, in Edit Mode or edited -- the result will be refused)."""
+        try:
+            obj = data.find(self.problem)
+        except data.PlasticError:
+            return
+        if self._snapshot is None:
+            self._snapshot = _KeySnapshot(obj, self.problem)
+        key = data.write_key(self.problem, vertices, self._snapshot.key_name)
+        self._snapshot.key_name = key.name
+        self.previewed += 1
+
+    def _restore(self):
+        """Put the shape keys back as they were before the first preview write."""
+        snap, self._snapshot = self._snapshot, None
+        if snap is None:
+            return
+        obj = next((o for o in bpy.data.objects if o.session_uid == self.problem.uid), None)
+        if obj is not None and obj.type == 'MESH' and not obj.data.is_editmode:
+            snap.restore(obj)
 
     def _finish(self, result):
         self.result = result
@@ -71,7 +146,8 @@ class Job:
                       f"{steps(result)} iterations; the mesh is unchanged.")
             return
         try:
-            self.key = data.write(p, result)
+            self.key = data.write(p, result, self._snapshot.key_name if self._snapshot else None)
+            self._snapshot = None
         except data.PlasticError as err:
             self._end("refused", 'ERROR', str(err))
             return
@@ -79,6 +155,7 @@ class Job:
 
     def _end(self, state, level, message):
         self.thread.join()
+        self._restore()  # a finished job has written its result and dropped the snapshot
         self.state, self.level, self.message = state, level, message
         if _jobs.get(self.problem.uid) is self:
             del _jobs[self.problem.uid]
@@ -123,11 +200,12 @@ def running(obj):
     return _jobs.get(obj.session_uid) if obj is not None else None
 
 
-def start(obj, **overrides):
-    """Gather on the main thread, then solve ``obj`` in a worker thread. Returns the Job."""
+def start(obj, preview=False, **overrides):
+    """Gather on the main thread, then solve ``obj`` in a worker thread. Returns the Job.
+    ``preview``: pump() writes each iterate into the result shape key while solving."""
     if running(obj):
         raise data.PlasticError(f"A solve is already running on '{obj.name}'.")
-    job = Job(data.gather(obj, **overrides))
+    job = Job(data.gather(obj, **overrides), preview)
     _jobs[job.problem.uid] = job
     job.thread.start()
     return job

@@ -226,7 +226,7 @@ class PLASTIC_DEFORM_OT_solve(bpy.types.Operator):
         obj = data.mesh_for(context)
         _leave_edit_mode(context, obj)
         try:
-            self.job = jobs.start(obj)
+            self.job = jobs.start(obj, preview=True)
         except data.PlasticError as err:
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}

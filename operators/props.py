@@ -4,15 +4,31 @@ Both are PropertyGroups on ``bpy.types.Object``, so they survive save/reload, re
 """
 
 import dataclasses
+import math
 
 import bpy
 from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty,
                        IntProperty, PointerProperty, StringProperty)
 
 from ..solver import Settings
+from . import live
 
 DEFAULTS = {f.name: f.default for f in dataclasses.fields(Settings)}
-SOLVER_FIELDS = ("alpha", "beta", "thickness", "max_iters", "tolerance", "backend")
+SOLVER_FIELDS = ("alpha", "beta", "thickness", "max_iters", "tolerance", "landmark_tolerance",
+                 "backend")
+#: Settings shown in the panel, in order ("smoothness" is α on a log10 slider).
+PANEL_FIELDS = ("smoothness", "beta", "thickness", "landmark_tolerance", "max_iters", "tolerance",
+                "backend")
+SMOOTHNESS_MIN, SMOOTHNESS_MAX = -10.0, 2.0  # log10 α shown by the slider (α = 0 shows as -10)
+
+
+def _get_smoothness(self):
+    alpha = self.alpha
+    return SMOOTHNESS_MIN if alpha <= 0 else min(max(math.log10(alpha), SMOOTHNESS_MIN), SMOOTHNESS_MAX)
+
+
+def _set_smoothness(self, value):
+    self.alpha = 0.0 if value <= SMOOTHNESS_MIN else 10.0 ** value
 
 
 def _is_mesh(_self, obj):
@@ -58,27 +74,48 @@ class MeshSettings(bpy.types.PropertyGroup):
     """Solve settings of one mesh object (defaults come from the solver's Settings)."""
 
     alpha: FloatProperty(
-        name="Smoothness", default=DEFAULTS["alpha"], min=0.0, soft_max=10.0, precision=5,
-        description="How evenly stretch and bending spread over the surface. Higher gives a "
-        "broader, smoother deformation but reaches the landmarks less exactly; lower keeps the "
-        "change local to the landmarks and can crease")
+        name="Alpha", default=DEFAULTS["alpha"], min=0.0, soft_max=10.0, precision=8,
+        description="Smoothness weight α of the plastic field the solve starts with (the panel "
+        "shows it as Smoothness, log10 α). While landmarks are not reached it is lowered tenfold "
+        f"whenever progress stalls, down to {DEFAULTS['alpha_min']:g}")
+    smoothness: FloatProperty(
+        name="Smoothness", min=SMOOTHNESS_MIN, max=SMOOTHNESS_MAX, precision=1, step=50,
+        get=_get_smoothness, set=_set_smoothness,
+        description="How evenly stretch and bending spread over the surface, as log10 of the "
+        f"smoothness weight α (default {math.log10(DEFAULTS['alpha']):g}, i.e. α = "
+        f"{DEFAULTS['alpha']:g}). Higher: a broader, smoother deformation (one landmark can grow "
+        "a whole part uniformly). While landmarks are not reached the solve lowers α tenfold "
+        f"whenever progress stalls, down to {DEFAULTS['alpha_min']:g}; that floor trades "
+        "landmark accuracy for smoothness")
     beta: FloatProperty(
         name="Shape Bias", default=DEFAULTS["beta"], min=0.0, soft_max=1.0, precision=5,
         description="Pull toward the input shape. 0 lets parts grow or shrink freely; higher "
         "keeps more of the original proportions but may leave landmarks short of their targets")
     thickness: FloatProperty(
-        name="Thickness", default=DEFAULTS["thickness"], min=1e-6, soft_max=0.2, precision=4,
-        description="Shell thickness as a fraction of the mesh size (bounding-box diagonal). "
-        "Thicker resists bending, so the surface keeps its curvature and smooths out; thinner "
-        "follows the landmarks' stretch more exactly and bends more easily")
+        name="Thickness", default=DEFAULTS["thickness"], min=1e-6, soft_max=0.05, precision=4,
+        step=0.01,
+        description="Shell thickness of the result as a fraction of the mesh size (bounding-box "
+        "diagonal). Thinner follows the landmarks' stretch more exactly (uniform growth gives the "
+        "exactly scaled shape); thicker resists bending, keeps curvature and smooths. Never "
+        f"thinner than {DEFAULTS['thickness_floor']:g} mean edge lengths (a shell much thinner than "
+        "its triangles is floppy); the solve starts at "
+        f"{DEFAULTS['thickness_start']:g} and thins down to this")
+    landmark_tolerance: FloatProperty(
+        name="Landmark Tolerance", default=DEFAULTS["landmark_tolerance"], min=0.0, soft_max=5.0,
+        precision=3, step=1, subtype='PERCENTAGE',
+        description="Landmark distance, in % of the mesh size (bounding-box diagonal), that counts "
+        "as reached. While landmarks are farther, the solve keeps lowering the smoothness")
     max_iters: IntProperty(
         name="Iterations", default=DEFAULTS["max_iters"], min=1, soft_max=200,
         description="Upper limit on solver iterations. Each one moves the landmarks closer "
         "to their targets; fewer is faster but may stop short")
     tolerance: FloatProperty(
-        name="Tolerance", default=DEFAULTS["tolerance"], min=0.0, precision=6, step=0.01,
-        description="Stop early once an iteration improves the result by less than this "
-        "(relative); larger stops sooner with a rougher fit")
+        name="Tolerance", default=DEFAULTS["tolerance"], min=0.0, soft_max=0.2, precision=4,
+        step=0.1,
+        description="Progress per iteration (fraction of the objective) that counts as stalled. "
+        "When an iteration improves less, the solve moves on to its next stage (thinner shell, "
+        "then lower smoothness while landmarks are not reached) or stops; larger stops sooner "
+        "with a rougher fit")
     backend: EnumProperty(
         name="Backend", default=DEFAULTS["backend"],
         items=[('auto', "Auto", "libigl when installed, else plain Python"),
@@ -96,6 +133,11 @@ class MeshSettings(bpy.types.PropertyGroup):
         name="Continue from Last Solve", default=True,
         description="Start from the plastic state of the previous solve, so small landmark "
         "edits solve quickly and continue the same deformation")
+    live: BoolProperty(
+        name="Live", update=lambda self, context: live.update_live(self, context),
+        description="Solve again whenever a landmark Empty of this mesh moves (after a short "
+        "pause; a solve in progress restarts from the newest positions, continuing from the "
+        "last result)")
     anchor_group: StringProperty(
         name="Anchor Group",
         description="Vertex group whose vertices are held fixed (weight above 0.5)")

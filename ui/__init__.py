@@ -2,7 +2,7 @@
 
 import bpy
 
-from ..operators import data, jobs
+from ..operators import data, jobs, props
 
 
 class PLASTIC_DEFORM_UL_landmarks(bpy.types.UIList):
@@ -66,8 +66,10 @@ class PLASTIC_DEFORM_PT_main(_Panel, bpy.types.Panel):
 
     def draw_solve(self, layout, obj):
         job = jobs.running(obj)
+        row = layout.row(align=True)
+        row.prop(obj.plastic_deform, "live", toggle=True, icon='REC' if obj.plastic_deform.live else 'PLAY')
         if job is None:
-            layout.operator("plastic_deform.solve", icon='PLAY')
+            row.operator("plastic_deform.solve", icon='PLAY')
             level, message = jobs.last.get(obj.session_uid, ('INFO', ""))
             if message:
                 box = layout.box()
@@ -96,7 +98,7 @@ class PLASTIC_DEFORM_PT_settings(_Panel, bpy.types.Panel):
         layout = self.layout
         layout.use_property_split = True
         s = data.mesh_for(context).plastic_deform
-        for name in ("alpha", "beta", "thickness", "max_iters", "tolerance", "backend"):
+        for name in props.PANEL_FIELDS:
             layout.prop(s, name)
         layout.separator()
         layout.prop(s, "key_name")

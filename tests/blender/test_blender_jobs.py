@@ -2,8 +2,11 @@
 calls; headless there is no event loop, so the tests call it). Cancel, one solve per object,
 changes to the object while solving, file load and unregister during a solve, responsiveness."""
 
+import sys
 import threading
 import time
+import traceback
+from pathlib import Path
 
 import bmesh
 import bpy
@@ -13,6 +16,7 @@ import pytest
 import plastic_deform
 import plastic_deform.solver as solver
 from plastic_deform.operators import data, jobs
+from plastic_deform.solver.backend import igl_import_error
 
 import bl_util as u
 
@@ -202,29 +206,56 @@ def test_unregister_joins_worker(gated):
         plastic_deform.register()
 
 
-def test_main_thread_stays_responsive():
-    """While the worker solves a ~20k-triangle mesh, a 10 ms main-thread loop never stalls > 100 ms."""
+def _frames(thread, depth=3):
+    """The innermost frames of ``thread`` (file:line function), innermost last."""
+    frame = sys._current_frames().get(thread.ident)
+    stack = traceback.extract_stack(frame) if frame is not None else []
+    return " <- ".join(f"{Path(f.filename).name}:{f.lineno} {f.name}" for f in reversed(stack[-depth:]))
+
+
+@pytest.mark.parametrize("backend", ["python", "igl"])
+def test_main_thread_stays_responsive(backend):
+    """While the worker solves a ~20k-triangle mesh (with the live preview), a 10 ms main-thread
+    loop never stalls > 100 ms, and pump() (previews, writing the result) stays < 100 ms.
+
+    Measured (bpy 4.2.23, scipy 1.14.1, libigl 2.6.3, shared 2-core machine, solver at 8f1b746):
+    python: 0.18-0.52 s, GIL held in Shell.__init__ (np.unique in _Pattern.__init__, np.repeat,
+    shell.py:74/114) and in scipy's splu before SuperLU starts (get_perm_c/sp_preorder run
+    before SLU_BEGIN_THREADS in _superluobject.c); igl: 7-12.5 s inside
+    igl.min_quad_with_fixed_precompute (igl_backend.py _IglFactor). A gap > 100 ms ends the
+    test early as xfail naming where the worker was (the igl solve takes > 60 s otherwise)."""
+    if backend == "igl" and igl_import_error():
+        pytest.skip("libigl is not installed")
     obj = u.make_sphere(subdivisions=6)  # 20480 triangles
     assert len(obj.data.polygons) > 17000
     _ready(obj, max_iters=1)
-    job = jobs.start(obj)
-    gaps, pumps, last = [], [], time.perf_counter()
+    obj.plastic_deform.backend = backend
+    job = jobs.start(obj, preview=True)
+    gaps, pumps, last, where = [], [], time.perf_counter(), ""
     while True:
         t = time.perf_counter()
         done = job.pump()
         pumps.append(time.perf_counter() - t)
         if done:
             break
+        before = _frames(job.thread)
         time.sleep(0.01)
         now = time.perf_counter()
         gaps.append(now - last)
+        if gaps[-1] >= 0.1 and not where:
+            where = f"{gaps[-1] * 1000:.0f} ms, worker before: {before}; after: {_frames(job.thread)}"
+            if backend == "igl":
+                job.stop()
+                break
         last = now
         assert now - job.started < 600
-    assert job.state == "finished", job.message
-    assert max(pumps) < 0.1, f"pump() (incl. writing the result) took {max(pumps) * 1000:.0f} ms"
+    if job.state != "cancelled":
+        assert job.state == "finished", job.message
+        assert job.previewed >= 1 and obj.active_shape_key.name == "Plastic Deform"
+    assert max(pumps) < 0.1, f"pump() (incl. previews, writing the result) took {max(pumps) * 1000:.0f} ms"
     if max(gaps) >= 0.1:
-        # Known: the solver holds the GIL in long C calls (SuperLU's .U extraction, np.unique).
-        pytest.xfail(f"main thread blocked for {max(gaps) * 1000:.0f} ms by the solver")
+        # The solver holds the GIL in long C calls (see the docstring; solver-side).
+        pytest.xfail(f"main thread blocked {max(gaps) * 1000:.0f} ms max by the solver; first: {where}")
 
 
 class _Modal:
@@ -269,3 +300,175 @@ def test_modal_finishes_with_result():
         time.sleep(0.01)
     assert state == {'FINISHED'}
     assert op.reports == [({'INFO'}, op.job.message)] and obj.active_shape_key.name == "Plastic Deform"
+
+
+# ---- live preview: pump() writes each iterate into the shape key (the modal Solve) ----------
+
+
+def _stub_solver(monkeypatch, offsets, finish=True):
+    """A solve that reports one iterate per offset (vertices + offset), waiting for the test to
+    release each one (``gate``); ends cancelled if cancel is set, else with the last iterate."""
+    gate = threading.Semaphore(0)
+
+    def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, *,
+              progress=None, cancel=None, warm_start=None, weights=None):
+        its, out = [], np.array(vertices)
+        for i, off in enumerate(offsets):
+            while not gate.acquire(timeout=0.001):
+                if cancel.is_set():
+                    break
+            if cancel.is_set():
+                break
+            its.append(solver.Iteration(i, 1.0, 0.1, 0.1, 0.0, 0.0))
+            out = np.array(vertices) + off
+            progress(its[-1], out)
+        cancelled = cancel.is_set() or not finish
+        while not finish and not cancel.is_set():
+            time.sleep(0.001)
+        return solver.SolveResult(out, solver.PlasticState.identity(len(triangles)), its,
+                                  not cancelled, cancelled, "stub", [], 0.0, 0.0, "python",
+                                  settings, {})
+
+    monkeypatch.setattr(solver, "solve", solve)
+    return gate
+
+
+def _pump_until(job, cond, timeout=5.0):
+    end = time.perf_counter() + timeout
+    while not cond():
+        job.pump()
+        assert time.perf_counter() < end
+        time.sleep(0.002)
+
+
+def _key(obj, name="Plastic Deform"):
+    return data.key_coords(obj.data.shape_keys.key_blocks[name])
+
+
+def test_preview_writes_iterates_then_result(monkeypatch):
+    obj = u.make_sphere()
+    _ready(obj)
+    basis = data.base_coords(obj.data)
+    gate = _stub_solver(monkeypatch, [0.1, 0.2, 0.3])
+    job = jobs.start(obj, preview=True)
+    for i, off in enumerate([0.1, 0.2]):
+        gate.release()
+        _pump_until(job, lambda: job.previewed == i + 1)
+        assert [k.name for k in obj.data.shape_keys.key_blocks] == ["Basis", "Plastic Deform"]
+        assert np.allclose(_key(obj), basis + off, atol=1e-6)
+        assert obj.active_shape_key.name == "Plastic Deform" and obj.active_shape_key.value == 1.0
+    gate.release()
+    _wait(job)
+    assert job.state == "finished", job.message
+    assert [k.name for k in obj.data.shape_keys.key_blocks] == ["Basis", "Plastic Deform"]
+    assert np.allclose(_key(obj), basis + 0.3, atol=1e-6) and data.STATE in obj.data
+    assert np.array_equal(data.base_coords(obj.data), basis)
+
+
+def test_preview_new_key_per_solve_writes_one_key(monkeypatch):
+    obj = u.make_sphere()
+    _ready(obj)
+    obj.plastic_deform.new_key = True
+    gate = _stub_solver(monkeypatch, [0.1, 0.2])
+    job = jobs.start(obj, preview=True)
+    gate.release()
+    _pump_until(job, lambda: job.previewed == 1)
+    gate.release()
+    _wait(job)
+    assert job.state == "finished" and job.previewed >= 1
+    assert [k.name for k in obj.data.shape_keys.key_blocks] == ["Basis", "Plastic Deform"]
+    assert job.key == "Plastic Deform"
+
+
+def test_preview_without_flag_writes_nothing_until_done(monkeypatch):
+    obj = u.make_sphere()
+    _ready(obj)
+    gate = _stub_solver(monkeypatch, [0.1, 0.2])
+    job = jobs.start(obj)
+    gate.release()
+    _pump_until(job, lambda: len(job.history) == 1)
+    assert obj.data.shape_keys is None and job.previewed == 0
+    gate.release()
+    _wait(job)
+    assert job.state == "finished"
+
+
+@pytest.mark.parametrize("before", ["no keys", "own key", "new key per solve"])
+def test_preview_cancel_restores_keys(monkeypatch, before):
+    obj = u.make_sphere()
+    _ready(obj)
+    if before != "no keys":
+        obj.shape_key_add(name="Basis", from_mix=False)
+        smile = obj.shape_key_add(name="Smile", from_mix=False)
+        smile.data[0].co.x += 0.25
+        smile.value = 0.4
+        mine = obj.shape_key_add(name="Plastic Deform", from_mix=False)
+        mine.data[3].co.z += 0.5
+        mine.value = 0.7
+        mine.relative_key = smile
+        obj.active_shape_key_index = 1
+        obj.plastic_deform.new_key = before == "new key per solve"
+    snapshot = None if obj.data.shape_keys is None else [
+        (k.name, data.key_coords(k), k.value, k.relative_key.name) for k in obj.data.shape_keys.key_blocks]
+    gate = _stub_solver(monkeypatch, [0.1, 0.2, 0.3])
+    job = jobs.start(obj, preview=True)
+    gate.release()
+    gate.release()
+    _pump_until(job, lambda: job.previewed >= 1 and len(job.history) == 2)
+    assert obj.data.shape_keys is not None
+    job.cancel.set()
+    _wait(job)
+    assert job.state == "cancelled" and "unchanged" in job.message
+    if snapshot is None:
+        assert obj.data.shape_keys is None
+    else:
+        now = [(k.name, data.key_coords(k), k.value, k.relative_key.name)
+               for k in obj.data.shape_keys.key_blocks]
+        assert [n[0] for n in now] == [s[0] for s in snapshot]
+        for (n, co, v, r), (n0, co0, v0, r0) in zip(now, snapshot):
+            assert np.array_equal(co, co0) and abs(v - v0) < 1e-7 and r == r0, n
+        assert obj.active_shape_key_index == 1
+    assert data.STATE not in obj.data
+
+
+def test_preview_stop_and_refused_restore(monkeypatch):
+    obj = u.make_sphere()
+    _ready(obj)
+    gate = _stub_solver(monkeypatch, [0.1, 0.2])
+    job = jobs.start(obj, preview=True)
+    gate.release()
+    _pump_until(job, lambda: job.previewed == 1)
+    job.stop()  # file load / unregister path
+    assert job.state == "cancelled" and obj.data.shape_keys is None
+    job = jobs.start(obj, preview=True)
+    gate.release()
+    _pump_until(job, lambda: job.previewed == 1)
+    basis = obj.data.shape_keys.reference_key  # the preview added it
+    basis.data[7].co.x += 0.1  # the Basis is edited while solving: the result is refused
+    edited = data.key_coords(basis)
+    gate.release()
+    _wait(job)
+    assert job.state == "refused" and "not written" in job.message
+    keys = obj.data.shape_keys.key_blocks  # the preview key is gone, the edited Basis kept
+    assert [k.name for k in keys] == ["Basis"] and np.array_equal(data.key_coords(keys[0]), edited)
+
+
+def test_preview_real_solver_cancel_keeps_previous_result():
+    obj = u.make_sphere()
+    _ready(obj, max_iters=3)
+    first = _wait(jobs.start(obj))
+    assert first.state == "finished"
+    before = _key(obj)
+    state = np.array(obj.data[data.STATE])
+    top = data.landmark_empties(obj)[0] if not data.landmark_empties(obj)[0].plastic_landmark.anchor \
+        else data.landmark_empties(obj)[1]
+    top.location.x += 0.2
+    obj.plastic_deform.max_iters = 40
+    job = jobs.start(obj, preview=True)
+    _pump_until(job, lambda: job.previewed >= 1 or job.done, timeout=120)
+    if not job.done:
+        assert len(job.history) >= 1
+        job.cancel.set()
+        _wait(job)
+    if job.state == "cancelled":
+        assert np.array_equal(_key(obj), before) and np.array_equal(np.array(obj.data[data.STATE]), state)

@@ -13,6 +13,12 @@ import bl_util as u
 
 FAST = dict(max_iters=8)
 
+#: Solver-side (solver/gauss_newton.py run()): the landmarks are reached at iteration 0 of a warm
+#: start (1e-13 % of the size here) but iterating goes on while Φ keeps dropping by > tolerance
+#: per iteration in round-off (3.8e-20 -> 1e-31); the stop tests are relative to the solve's own
+#: iteration 0. 18 iterations warm vs 9 cold on this case.
+WARM_XFAIL = "solver keeps iterating in round-off after the landmarks are reached"
+
 
 def _fast(obj, **kw):
     for name, value in dict(FAST, **kw).items():
@@ -334,3 +340,67 @@ def test_api_rejects_unknown_setting():
     u.pole_setup(obj)
     with pytest.raises(api.PlasticError, match="unknown settings: smoothness"):
         api.solve(obj, smoothness=3)
+
+
+def _cold_then_warm(pull=0.4):
+    obj = u.make_sphere()
+    u.pole_setup(obj, pull=pull)
+    cold = api.solve(obj, max_iters=30)
+    assert not cold.cancelled
+    warm_state = data.gather(obj).warm_start
+    warm = api.solve(obj, max_iters=30)
+    return obj, cold, warm_state, warm
+
+
+def test_warm_start_resumes_state_alpha_thickness_and_shape():
+    """A second solve with the same targets starts from the stored plastic state, the α and
+    thickness its continuation reached and the shape key it wrote, and ends at the same shape."""
+    obj, cold, warm_state, warm = _cold_then_warm()
+    assert warm_state is not None
+    assert np.array_equal(warm_state.as_array(), cold.plastic.as_array())
+    assert warm_state.alpha == pytest.approx(cold.plastic.alpha, rel=1e-9)
+    assert warm_state.thickness == pytest.approx(cold.plastic.thickness, rel=1e-9)
+    assert np.allclose(warm_state.vertices, cold.vertices, atol=1e-6)  # the key, float32
+    size = obj.dimensions.length
+    assert np.abs(warm.vertices - cold.vertices).max() < 0.002 * size
+    assert warm.iterations[0].landmark_max < 1e-3 * size  # starts where the cold solve ended
+
+
+@pytest.mark.xfail(strict=True, reason=WARM_XFAIL)
+def test_warm_start_takes_fewer_iterations():
+    _obj, cold, _state, warm = _cold_then_warm()
+    assert len(warm.iterations) < len(cold.iterations), (len(warm.iterations), len(cold.iterations))
+
+
+def test_warm_start_vertices_only_from_matching_key():
+    obj = u.make_sphere()
+    _fast(obj, max_iters=3)
+    u.pole_setup(obj)
+    assert _solve(obj) == {'FINISHED'}
+    assert data.gather(obj).warm_start.vertices is not None
+    obj.data.shape_keys.key_blocks["Basis"].data[5].co.x += 0.05  # Basis sculpted
+    state = data.gather(obj).warm_start
+    assert state is not None and state.vertices is None and state.alpha is not None
+    obj.data.shape_keys.key_blocks["Basis"].data[5].co.x -= 0.05
+    assert data.gather(obj).warm_start.vertices is not None
+    obj.shape_key_remove(obj.data.shape_keys.key_blocks["Plastic Deform"])  # key deleted
+    state = data.gather(obj).warm_start
+    assert state is not None and state.vertices is None
+
+
+def test_settings_panel_values_reach_solver():
+    obj = u.make_sphere()
+    s = obj.plastic_deform
+    assert s.smoothness == pytest.approx(-6.0, abs=1e-4)  # α = 1e-6 on the log10 slider
+    s.smoothness = -3.0
+    assert s.alpha == pytest.approx(1e-3, rel=1e-5)
+    s.landmark_tolerance = 0.5
+    s.thickness = 0.004
+    settings = s.solver_settings()
+    assert settings.alpha == pytest.approx(1e-3) and settings.landmark_tolerance == 0.5
+    assert settings.thickness == 0.004
+    s.alpha = 0.0
+    assert s.smoothness == -10.0
+    from plastic_deform.solver import Settings
+    s2 = u.make_sphere(name="B2").plastic_deform.solver_settings()
+    assert s2 == Settings().replace(backend=s2.backend)
