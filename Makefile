@@ -38,11 +38,9 @@ demo-cli: $(VENV)/.requirements
 
 test: test-np1 test-np2
 
-# Everything, including the tests marked `slow` that `make test` deselects (none at the moment:
-# the package build + install test takes ~1 min with cached wheels and runs in `make test`).
-test-all: $(VENV)/.requirements $(VENV_NP2)/.requirements
-	$(VENV)/bin/python -m pytest -q tests
-	$(VENV_NP2)/bin/python -m pytest -q tests/solver
+# `make test` already builds, validates and installs the linux-x64 zip (tests/package, ~5 s with
+# cached wheels); test-all also builds and validates the zips of all four platforms.
+test-all: test extension
 
 # One installable zip per platform in dist/ (wheels cached in wheels/), validated.
 extension: $(VENV)/.requirements
