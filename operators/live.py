@@ -49,12 +49,13 @@ _timer = {"on": False}
 
 def signature(obj):
     """Everything about ``obj``'s landmarks that changes its targets (cheap: a few matrices)."""
+    empties = data.landmark_empties(obj)
     rows = [np.array(obj.matrix_world, np.float64).ravel()]
-    for e in data.landmark_empties(obj):
+    for e in empties:
         lm = e.plastic_landmark
         rows.append(np.array(e.matrix_world, np.float64).ravel())
         rows.append(np.array([lm.vertex, lm.anchor, lm.weight], np.float64))
-    return tuple(np.concatenate(rows).tolist()), tuple(e.name for e in data.landmark_empties(obj))
+    return tuple(np.concatenate(rows).tolist()), tuple(e.name for e in empties)
 
 
 def _object(state):
@@ -123,7 +124,7 @@ def pump(t=None):
                 if not job.cancel.is_set():
                     job.cancel.set()
                     state.restarts += 1
-            elif jobs.running(obj) is None:  # e.g. a manual Solve in flight: wait for it
+            elif jobs.running(obj) is None:  # else a manual Solve is in flight: wait for it
                 state.pending = None
                 state.solved = sig
                 _start(obj, state)

@@ -67,9 +67,10 @@ class PLASTIC_DEFORM_PT_main(_Panel, bpy.types.Panel):
     def draw_solve(self, layout, obj):
         job = jobs.running(obj)
         row = layout.row(align=True)
-        row.prop(obj.plastic_deform, "live", toggle=True, icon='REC' if obj.plastic_deform.live else 'PLAY')
         if job is None:
             row.operator("plastic_deform.solve", icon='PLAY')
+        row.prop(obj.plastic_deform, "live", toggle=True, icon='REC')
+        if job is None:
             level, message = jobs.last.get(obj.session_uid, ('INFO', ""))
             if message:
                 box = layout.box()

@@ -64,7 +64,12 @@ def test_panel_idle_running_and_after(gated):
     assert ("template_list", ("PLASTIC_DEFORM_UL_landmarks", "", bpy.data, "objects",
                               obj.plastic_deform, "active_index"), {"rows": 4}) in log
     assert any(a and a[0] == "plastic_deform.solve" for n, a, kw in log if n == "operator")
-    assert any(n == "prop" for n, a, kw in _draw(PLASTIC_DEFORM_PT_settings))
+    assert ("prop", (obj.plastic_deform, "live"), {"toggle": True, "icon": 'REC'}) in log
+    shown = [a[1] for n, a, kw in _draw(PLASTIC_DEFORM_PT_settings) if n == "prop"]
+    assert shown[:7] == ["smoothness", "beta", "thickness", "landmark_tolerance", "max_iters",
+                         "tolerance", "backend"]
+    for name in shown:
+        assert name in type(obj.plastic_deform).bl_rna.properties, name
 
     job = jobs.start(obj)
     while not job.history:
