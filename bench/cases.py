@@ -353,7 +353,7 @@ def _bunny(name, ears):
     gt = V[foot] + scale * (V - V[foot])
     return Case(
         name=name, vertices=V, triangles=F, landmarks=landmarks, targets=gt[landmarks].copy(),
-        fixed=np.array([foot], dtype=np.int64), settings={"beta": 0.0}, ground_truth=gt,
+        fixed=np.array([foot], dtype=np.int64), settings={"beta": 0.0, "thickness": 0.003}, ground_truth=gt,
         paper_row=dict(PAPER_TABLE1["bunny"], note="paper mesh 2503 V; paper row has 9 landmarks"),
         description=(f"Fig. 17c uniform growth: libigl bunny.off, left front foot vertex {foot} "
                      f"fixed, {'+'.join(ears)} tip(s) {landmarks.tolist()} moved to the 1.5x "

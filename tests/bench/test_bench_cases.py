@@ -115,7 +115,7 @@ def test_sel_def_parsing_robust(tmp_path):
 def test_bunny_grow(name, ears):
     c = C.get_case(name)
     _check_case(c)
-    assert c.settings == {"beta": 0.0}
+    assert c.settings == {"beta": 0.0, "thickness": 0.003}              # growth edit: thin shell
     assert c.fixed.tolist() == [3295]                              # left front foot (sole)
     assert c.landmarks.tolist() == [1271, 1207][:ears]              # left ear tip, right ear tip
     foot = c.vertices[c.fixed[0]]

@@ -31,8 +31,9 @@ def test_fig17c_one_landmark_grows_the_bunny_uniformly():
     assert len(case.landmarks) == 1 and len(case.fixed) == 1 and case.settings["beta"] == 0
     # Uniform growth keeps curvatures in this model (DESIGN §3), so the equilibrium is the scaled
     # shape only as h -> 0: growth edits want a thinner shell than the default 0.01 (which gives
-    # 1.6%). The solve starts at thickness_start = 0.01 and thins the shell on the way.
-    r = run(case, thickness=0.003)
+    # 1.6%), and the case asks for 0.003. The solve starts at thickness_start = 0.01 and thins.
+    assert case.settings["thickness"] == 0.003
+    r = run(case)
     diag = np.linalg.norm(np.ptp(case.vertices, axis=0))
     rms = np.sqrt(((r.vertices - case.ground_truth) ** 2).sum(1).mean()) / diag
     print(f"bunny 1.5x: RMS to the exact scale {100 * rms:.3f}% of the diagonal, "
