@@ -133,7 +133,9 @@ class SecondForm:
             Hm = (-(q[:, :, None] * n[:, None, :] + n[:, :, None] * q[:, None, :])
                   - nq[:, None, None] * np.eye(3)
                   + 3 * nq[:, None, None] * n[:, :, None] * n[:, None, :]) / length[:, None, None] ** 2
-            cross_term = Jq.T @ (P @ Jm)
+            # Jqᵀ (P Jm) with Jq = kron(q coefficients, I3): a scaled copy per stencil vertex.
+            PJm = P @ Jm
+            cross_term = (_Q_COEF[e][None, :, None, None] * PJm[:, None]).reshape(m, 12, 12)
             H = cross_term + cross_term.transpose(0, 2, 1)
             H += np.swapaxes(Jm, 1, 2) @ (Hm @ Jm)
             # v·∇²N terms: own face on (x0, x1, x2), neighbor on (x_{e+2}, x_{e+1}, o_e)
