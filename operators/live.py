@@ -141,6 +141,11 @@ def _start(obj, state):
 
 def _tick():
     busy = pump()
+    wm = getattr(bpy.context, "window_manager", None)
+    for window in (wm.windows if wm else ()):
+        for area in window.screen.areas:
+            if area.type == 'VIEW_3D':
+                area.tag_redraw()  # the panel's progress; the mesh redraws from its own update
     if not busy:
         _timer["on"] = False
         return None

@@ -87,7 +87,10 @@ class PLASTIC_DEFORM_PT_main(_Panel, bpy.types.Panel):
             box.label(text=f"Objective {it['objective']:.5g}")
             box.label(text=f"Landmark error {job.problem.error_text(it['landmark_rms'])}")
         box.label(text=f"Elapsed {job.elapsed():.1f} s")
-        box.operator("plastic_deform.cancel", icon='CANCEL')
+        if job.cancel.is_set():  # the solver stops at its next check (can take seconds)
+            box.label(text="Cancelling...", icon='CANCEL')
+        else:
+            box.operator("plastic_deform.cancel", icon='CANCEL')
 
 
 class PLASTIC_DEFORM_PT_settings(_Panel, bpy.types.Panel):

@@ -181,3 +181,13 @@ def test_file_load_and_unregister_drop_handler(clock, tmp_path):
         assert not _handler_installed() and not live._live
     finally:
         plastic_deform.register()
+
+
+def test_timer_tick_runs_while_pending(clock):
+    obj = u.make_sphere()
+    u.pole_setup(obj)
+    assert live._tick() is None  # nothing live: the timer unregisters itself
+    obj.plastic_deform.live = True
+    assert live._tick() == live.INTERVAL  # pending (debounce): keep ticking
+    obj.plastic_deform.live = False
+    assert live._tick() is None

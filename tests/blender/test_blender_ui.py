@@ -78,6 +78,8 @@ def test_panel_idle_running_and_after(gated):
     texts = _texts(_draw(PLASTIC_DEFORM_PT_main))
     assert any(t.startswith("Iteration 0 / 3") for t in texts)
     assert any(t.startswith("Landmark error") and "% of size" in t for t in texts)
+    job.cancel.set()
+    assert "Cancelling..." in _texts(_draw(PLASTIC_DEFORM_PT_main))
     job.stop()
     texts = _texts(_draw(PLASTIC_DEFORM_PT_main))
     assert any("stopped" in t or "cancelled" in t for t in texts)
