@@ -20,6 +20,7 @@ sys.path so Blender's own numpy wins.
 """
 
 import argparse
+import importlib.util
 import json
 import math
 import os
@@ -69,6 +70,10 @@ def import_addon():
         if site:
             sys.path.append(site)
         import plastic_deform
+    if importlib.util.find_spec("scipy") is None:
+        raise SystemExit("demo: scipy is not importable. In a real Blender set PLASTIC_DEFORM_SITE="
+                         "<repo>/.venv/lib/python3.11/site-packages (run `make .venv/.requirements` "
+                         "first), or install the extension zip, which bundles scipy.")
     return plastic_deform
 
 
