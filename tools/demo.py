@@ -11,7 +11,7 @@ flag on the foot's landmark, move the ear Empties to their targets (from
 ``plastic_deform.solve('EXEC_DEFAULT')`` (prints one line per iteration). Then it saves
 ``out/demo.blend`` (shape key "Plastic Deform") and renders ``out/demo.png`` with Cycles on the
 CPU: before (shape key at 0) on the left, after (key at 1, colored by the "Plastic Stretch"
-attribute: red = grown) on the right; orange spheres are the landmark vertices, green spheres
+attribute: red = grown) on the right; yellow spheres are the landmark vertices, green spheres
 their targets, the blue sphere the anchor.
 
 In a real Blender the solver needs scipy: point PLASTIC_DEFORM_SITE at a Python 3.11
