@@ -200,12 +200,16 @@ def running(obj):
     return _jobs.get(obj.session_uid) if obj is not None else None
 
 
-def start(obj, preview=False, **overrides):
+def start(obj, preview=False, new_key=None, **overrides):
     """Gather on the main thread, then solve ``obj`` in a worker thread. Returns the Job.
-    ``preview``: pump() writes each iterate into the result shape key while solving."""
+    ``preview``: pump() writes each iterate into the result shape key while solving;
+    ``new_key`` overrides the panel's *New Key per Solve*; ``overrides``: solver settings."""
     if running(obj):
         raise data.PlasticError(f"A solve is already running on '{obj.name}'.")
-    job = Job(data.gather(obj, **overrides), preview)
+    problem = data.gather(obj, **overrides)
+    if new_key is not None:
+        problem.new_key = new_key
+    job = Job(problem, preview)
     _jobs[job.problem.uid] = job
     job.thread.start()
     return job

@@ -134,7 +134,8 @@ def pump(t=None):
 
 def _start(obj, state):
     try:
-        state.job = jobs.start(obj, preview=True)
+        # Every live solve overwrites the same key (New Key per Solve would add one per drag).
+        state.job = jobs.start(obj, preview=True, new_key=False)
     except data.PlasticError as err:  # e.g. in Edit Mode, no landmarks: shown in the panel
         jobs.last[obj.session_uid] = ('ERROR', str(err))
 

@@ -219,11 +219,11 @@ def test_main_thread_stays_responsive(backend):
     loop never stalls > 100 ms, and pump() (previews, writing the result) stays < 100 ms.
 
     Measured (bpy 4.2.23, scipy 1.14.1, libigl 2.6.3, shared 2-core machine at load 6-7, solver
-    at b7f69e0), max gap per backend: python 0.33 s, auto (igl+superlu) 0.34 s, igl 12.5 s.
+    at b7f69e0), max gap per backend: python 0.33 s, auto (igl+superlu) 0.34 s, igl 27 s.
     python/auto: the GIL is held in Shell.__init__ (np.unique in _Pattern.__init__, shell.py:74,
     for K_pattern and B_pattern: 0.26-0.34 s each; np.repeat, shell.py:114: 0.19-0.29 s) and at
     the start of every scipy splu (get_perm_c/sp_preorder run before SLU_BEGIN_THREADS in
-    _superluobject.c: 0.15-0.5 s on the regularizer blocks); igl: 7-12.5 s inside
+    _superluobject.c: 0.15-0.5 s on the regularizer blocks); igl: 7-27 s per gap inside
     igl.min_quad_with_fixed_precompute (igl_backend.py _IglFactor). A gap > 100 ms ends the igl
     test early as xfail naming where the worker was (its solve takes > 60 s otherwise)."""
     if backend == "igl" and igl_import_error():

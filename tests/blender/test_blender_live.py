@@ -95,6 +95,16 @@ def test_moving_an_empty_resolves_after_debounce(clock):
     assert np.linalg.norm(co[top] - np.array(pull.matrix_world.translation)) < 0.01 * obj.dimensions.length
 
 
+def test_live_overwrites_one_key_even_with_new_key_per_solve(clock):
+    obj, _top, pull = _live_ball(clock, max_iters=3)
+    obj.plastic_deform.new_key = True
+    _move(pull, 0.05)
+    _settle(clock, obj)
+    _move(pull, 0.05)
+    _settle(clock, obj)
+    assert [k.name for k in obj.data.shape_keys.key_blocks] == ["Basis", "Plastic Deform"]
+
+
 def test_nothing_relevant_moved_nothing_happens(clock):
     obj, _top, _pull = _live_ball(clock)
     other = u.make_sphere(name="Other", location=(4, 0, 0))
