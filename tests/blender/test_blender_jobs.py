@@ -474,3 +474,23 @@ def test_preview_real_solver_cancel_keeps_previous_result():
         _wait(job)
     if job.state == "cancelled":
         assert np.array_equal(_key(obj), before) and np.array_equal(np.array(obj.data[data.STATE]), state)
+
+
+def test_modal_preview_then_escape_restores(monkeypatch):
+    """What invoke() starts (preview on): TIMER events show iterates, Esc puts the keys back."""
+    obj = u.make_sphere()
+    _ready(obj)
+    basis = data.base_coords(obj.data)
+    gate = _stub_solver(monkeypatch, [0.1, 0.2, 0.3])
+    op = _Modal(jobs.start(obj, preview=True))
+    gate.release()
+    end = time.perf_counter() + 5
+    while op.job.previewed == 0:
+        assert op.event('TIMER') == {'PASS_THROUGH'} and time.perf_counter() < end
+        time.sleep(0.002)
+    assert np.allclose(_key(obj), basis + 0.1, atol=1e-6)
+    assert op.event('ESC', 'PRESS') == {'RUNNING_MODAL'}
+    while (state := op.event('TIMER')) == {'PASS_THROUGH'}:
+        assert time.perf_counter() < end
+        time.sleep(0.002)
+    assert state == {'CANCELLED'} and obj.data.shape_keys is None
