@@ -391,7 +391,9 @@ def test_warm_start_vertices_only_from_matching_key():
 def test_settings_panel_values_reach_solver():
     obj = u.make_sphere()
     s = obj.plastic_deform
-    assert s.smoothness == pytest.approx(-6.0, abs=1e-4)  # α = 1e-6 on the log10 slider
+    from math import log10
+    from plastic_deform.solver import Settings
+    assert s.smoothness == pytest.approx(log10(Settings().alpha), abs=1e-4)  # log10 slider
     s.smoothness = -3.0
     assert s.alpha == pytest.approx(1e-3, rel=1e-5)
     s.landmark_tolerance = 0.5
@@ -401,6 +403,5 @@ def test_settings_panel_values_reach_solver():
     assert settings.thickness == 0.004
     s.alpha = 0.0
     assert s.smoothness == -10.0
-    from plastic_deform.solver import Settings
     s2 = u.make_sphere(name="B2").plastic_deform.solver_settings()
     assert s2 == Settings().replace(backend=s2.backend)
