@@ -275,6 +275,15 @@ def write_markdown(report, path):
     g = report.get("gil")
     if g:
         lines += ["", "## GIL", "", g["summary"]]
+    full = report.get("full_solves")
+    if full:
+        lines += ["", "## Full solves (no iteration cap)", "",
+                  "| case | backend | it | converged | lm err (diag 100) | seconds | dx / diag |",
+                  "|---|---|---|---|---|---|---|"]
+        lines += [f"| {r['case']} | {r['backend']} | {r['it']} | {r['converged']} | {r['lm']:.4f} "
+                  f"| {r['secs']:.0f} | {_f(r.get('dx_over_diag'), '{:.1e}')} |" for r in full]
+        if report.get("full_solves_note"):
+            lines += ["", report["full_solves_note"]]
     for m in report.get("merged", []):
         lines += ["", f"Also merged: {', '.join(m['cases'])} (run {m['started']}, solver snapshot "
                   f"{(m['git'].get('solver_snapshot_sha256') or '')[:12]}; the header's run: "
