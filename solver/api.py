@@ -23,9 +23,9 @@ class Settings:
     alpha: smoothness of the plastic field (|Lp|², area-weighted) the solve starts with. Higher:
         broader, smoother deformation (one landmark can grow a whole part uniformly). While
         landmarks are farther than ``landmark_tolerance``, α is lowered tenfold whenever progress
-        stalls (Φ decreases by less than ``tolerance`` in an iteration), down to ``alpha_min``:
-        the floor trades landmark accuracy for smoothness. The solve stops when progress stalls
-        and no continuation stage is left.
+        stalls (Φ decreases by less than ``continuation`` in an iteration), down to
+        ``alpha_min``: the floor trades landmark accuracy for smoothness. With no stage left, the
+        solve stops when landmarks are reached or Φ decreases by less than ``tolerance``.
     beta: bias toward the input shape (|p − p0|²). 0 lets the shape grow or shrink freely
         (uniform scaling costs nothing); higher keeps more of the original proportions.
     thickness: shell thickness h of the result. Thinner follows the plastic stretch more
@@ -45,7 +45,8 @@ class Settings:
     poisson: float = 0.3
     landmark_weight: float = 1.0
     max_iters: int = 30
-    tolerance: float = 1e-2            # progress per iteration (fraction of Φ) that counts as stalled
+    continuation: float = 1e-2         # progress per iteration (fraction of Φ) that ends a continuation stage
+    tolerance: float = 1e-3            # ... that ends the solve once no stage is left
     landmark_tolerance: float = 0.1
     max_newton: int = 60               # Newton iterations for the first equilibrium
     trial_newton: int = 12             # ... for each trial step (warm-started from the predictor)

@@ -374,17 +374,20 @@ class GaussNewton:
             history.append(self._report(index, state, res, phi, float(np.abs(zp).max()), clock))
             progress(history[-1], self.positions(state.x, state.motions))
             reached = self._landmarks_reached(history[-1])
-            if decrease < s.tolerance or phi <= 1e-16 * history[0].objective:
+            tiny = phi <= 1e-16 * history[0].objective
+            if decrease < s.continuation or tiny:
                 # Continuation: a thick shell and a large α find the smooth, global deformation
                 # (e.g. uniform growth) without buckling on the way; when progress stalls, the
                 # shell is thinned toward `thickness`, then α lowered until the landmarks are
                 # reached (down to `alpha_min`).
                 changed = self._continue(state, reached, cancel)
-                if changed is None:
+                if changed is not None:
+                    state = changed
+                    res = self.residual(state.p, state.x, state.motions)
+                    phi = self.objective(res)
+                    continue
+                if reached or tiny or decrease < s.tolerance:
                     return state, history, "landmarks reached" if reached else "objective converged", True, False
-                state = changed
-                res = self.residual(state.p, state.x, state.motions)
-                phi = self.objective(res)
         if self._landmarks_reached(history[-1]):
             return state, history, "landmarks reached", True, False
         return state, history, "iteration cap", False, False
