@@ -46,11 +46,14 @@ test-all: test extension
 extension: $(VENV)/.requirements
 	$(VENV)/bin/python tools/build_extension.py --out dist
 
+# Solver paths (solver/backend.py): auto = libigl topology + SuperLU; igl = libigl throughout;
+# python = numpy + scipy only. Every solver test runs on all three (the long paper cases on auto).
 test-np1: $(VENV)/.requirements
 	$(VENV)/bin/python -m pytest -q tests
+	PLASTIC_DEFORM_BACKEND=igl $(VENV)/bin/python -m pytest -q tests/solver --ignore=tests/solver/test_paper_cases.py
 
 test-np2: $(VENV_NP2)/.requirements
-	$(VENV_NP2)/bin/python -m pytest -q tests/solver
+	PLASTIC_DEFORM_BACKEND=python $(VENV_NP2)/bin/python -m pytest -q tests/solver --ignore=tests/solver/test_paper_cases.py
 
 bench: $(VENV)/.requirements
 	$(VENV)/bin/python bench/run.py
