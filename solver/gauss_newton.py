@@ -27,6 +27,8 @@ from .plasticity import identity_plasticity
 
 log = logging.getLogger(__name__)
 
+PHI_FLOOR = 1e-20     # Φ of a normalized mesh below which only round-off is left
+
 
 @dataclass
 class Iteration:
@@ -321,6 +323,8 @@ class GaussNewton:
         phi = self.objective(res)
         history = [self._report(0, state, res, phi, 0.0, clock)]
         progress(history[-1], self.positions(state.x, motions))
+        if self._done(history[-1], phi):                  # e.g. a warm start with the same targets
+            return state, history, "landmarks reached", True, False
         mu, reach = s.damping, s.max_displacement
         for index in range(1, s.max_iters + 1):
             while True:
@@ -374,6 +378,8 @@ class GaussNewton:
             history.append(self._report(index, state, res, phi, float(np.abs(zp).max()), clock))
             progress(history[-1], self.positions(state.x, state.motions))
             reached = self._landmarks_reached(history[-1])
+            if self._done(history[-1], phi):
+                return state, history, "landmarks reached", True, False
             tiny = phi <= 1e-16 * history[0].objective
             if decrease < s.continuation or tiny:
                 # Continuation: a thick shell and a large α find the smooth, global deformation
@@ -422,6 +428,12 @@ class GaussNewton:
             log.debug("alpha -> %.1e", self.alpha)
             return state
         return None
+
+    def _done(self, it, phi):
+        """Nothing left to do: landmarks reached on the final shell and Φ at round-off level
+        (Φ is scale-free: the mesh is normalized), or the landmarks met exactly."""
+        return (self._landmarks_reached(it) and not self._thinner()
+                and (phi <= PHI_FLOOR or it.landmark_max * self.pb.to_diag100 <= 1e-9))
 
     def _landmarks_reached(self, it):
         return it.landmark_max * self.pb.to_diag100 <= self.settings.landmark_tolerance

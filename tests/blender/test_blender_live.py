@@ -11,7 +11,6 @@ import pytest
 from plastic_deform.operators import api, data, jobs, live
 
 import bl_util as u
-from test_blender_solve import WARM_XFAIL
 
 
 class Clock:
@@ -160,7 +159,6 @@ def test_live_result_matches_cold_solve(clock):
     assert np.abs(warm.vertices - cold.vertices).max() < 0.002 * obj.dimensions.length
 
 
-@pytest.mark.xfail(strict=True, reason=WARM_XFAIL)
 def test_live_warm_start_needs_fewer_iterations(clock):
     obj, _top, pull = _live_ball(clock)
     _move(pull, 0.1)

@@ -13,13 +13,6 @@ import bl_util as u
 
 FAST = dict(max_iters=8)
 
-#: Solver-side (solver/gauss_newton.py run()): the landmarks are reached at iteration 0 of a warm
-#: start (1e-13 % of the size here) but iterating goes on while Φ keeps dropping by > tolerance
-#: per iteration in round-off (3.8e-20 -> 1e-31); the stop tests are relative to the solve's own
-#: iteration 0. 18 iterations warm vs 9 cold on this case.
-WARM_XFAIL = "solver keeps iterating in round-off after the landmarks are reached"
-
-
 def _fast(obj, **kw):
     for name, value in dict(FAST, **kw).items():
         setattr(obj.plastic_deform, name, value)
@@ -366,7 +359,6 @@ def test_warm_start_resumes_state_alpha_thickness_and_shape():
     assert warm.iterations[0].landmark_max < 1e-3 * size  # starts where the cold solve ended
 
 
-@pytest.mark.xfail(strict=True, reason=WARM_XFAIL)
 def test_warm_start_takes_fewer_iterations():
     _obj, cold, _state, warm = _cold_then_warm()
     assert len(warm.iterations) < len(cold.iterations), (len(warm.iterations), len(cold.iterations))
