@@ -2,9 +2,10 @@
 PYTHON311 ?= python3.11
 VENV      := .venv
 VENV_NP2  := .venv-np2
+VENV_BPY5 := .venv-bpy5
 SITE       = lib/python3.11/site-packages
 
-.PHONY: demo demo-cli test test-np1 test-np2 test-all extension bench clean
+.PHONY: demo demo-cli test test-np1 test-np2 test-bpy5 test-all extension bench clean
 
 # A venv for one requirements file; the repository root is importable as `plastic_deform`
 # through a symlink farm + .pth file (the root *is* the extension package).
@@ -24,6 +25,9 @@ $(VENV)/.requirements: requirements/py311-np1.txt
 $(VENV_NP2)/.requirements: requirements/py311-np2.txt
 	$(call make_venv,$(VENV_NP2),$<)
 
+$(VENV_BPY5)/.requirements: requirements/py311-bpy5.txt
+	$(call make_venv,$(VENV_BPY5),$<)
+
 # The demo in Blender (bpy module): grow the bunny through the add-on's operators, save
 # out/demo.blend (shape key "Plastic Deform") and render out/demo.png (before | after).
 demo: $(VENV)/.requirements
@@ -36,11 +40,15 @@ demo-cli: $(VENV)/.requirements
 	    tools/demo/bunny.off tools/demo/bunny_grow.json \
 	    -o out/demo.obj --report out/demo_report.json
 
-test: test-np1 test-np2
+test: test-np1 test-np2 test-bpy5
 
 # `make test` already builds, validates and installs the linux-x64 zip (tests/package, ~5 s with
 # cached wheels); test-all also builds and validates the zips of all four platforms.
 test-all: test extension
+
+# The add-on and package tests again under the newest Blender module for Python 3.11 (bpy 5.0).
+test-bpy5: $(VENV_BPY5)/.requirements
+	$(VENV_BPY5)/bin/python -m pytest -q tests/blender tests/package
 
 # One installable zip per platform in dist/ (wheels cached in wheels/), validated.
 extension: $(VENV)/.requirements
@@ -60,4 +68,4 @@ bench: $(VENV)/.requirements
 	$(VENV)/bin/python bench/run.py
 
 clean:
-	rm -rf $(VENV) $(VENV_NP2) out build dist
+	rm -rf $(VENV) $(VENV_NP2) $(VENV_BPY5) out build dist
