@@ -10,7 +10,7 @@ import numpy as np
 from .backend import get_backend
 from .equilibrium import rigid_gauge
 from .errors import SolverError
-from .gauss_newton import GaussNewton, Iteration, Timings
+from .gauss_newton import GaussNewton, Timings
 from .mesh import check_geometry, check_landmarks
 from .plasticity import identity_plasticity
 from .shell import Dofs, Shell

@@ -39,7 +39,7 @@ import scipy.sparse as sp
 
 import igl  # ImportError here means the compiled path is absent; get_backend handles it.
 
-from .backend import SingularMatrix, _SuperLUFactor
+from .backend import _SuperLUFactor
 from .mesh import Topology
 
 _EMPTY_I = np.zeros(0, dtype=np.int64)
