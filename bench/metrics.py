@@ -9,7 +9,8 @@ import numpy as np
 
 __all__ = [
     "bbox_diagonal", "boundary_vertices", "landmark_error_diag100", "cotangent_laplacian_vectors",
-    "vertex_areas", "mean_curvature", "curvature_change_stats", "triangle_normals",
+    "vertex_areas", "mean_curvature", "curvature_change", "curvature_change_stats",
+    "DH_EDGES", "log_histogram", "triangle_normals",
     "flipped_or_collapsed", "self_intersections", "volume", "relative_volume_change",
     "rms_to_ground_truth_percent_diag", "area_ratio_stats", "is_closed",
 ]
@@ -160,14 +161,14 @@ def mean_curvature(vertices, triangles, length_scale=None, area="voronoi", signe
     return H * float(length_scale)
 
 
-def curvature_change_stats(rest, deformed, triangles, area="voronoi"):
-    """Change of discrete mean curvature (DESIGN §11 "dH").
+def curvature_change(rest, deformed, triangles, area="voronoi"):
+    """Per-vertex change of discrete mean curvature (DESIGN §11 "dH"), (q,) float over the q
+    INTERIOR vertices (not on a boundary edge, with positive area in both meshes).
 
     Both meshes are scaled by the REST mesh's bounding-box diagonal (so a rest mesh with unit
     diagonal is the reference for both; a uniform 1.5x growth gives ``dH = |H_rest| / 3``):
     ``dH_i = |H_def,i - H_rest,i|`` with signed H from :func:`mean_curvature`
-    (``length_scale = diag(rest)``), over INTERIOR vertices (not on a boundary edge, with
-    positive area in both meshes). Returns dict ``mean, std, p99, max, n`` (floats, n int).
+    (``length_scale = diag(rest)``).
     """
     rest = np.asarray(rest, dtype=np.float64)
     t = np.asarray(triangles, dtype=np.int64)
@@ -176,11 +177,30 @@ def curvature_change_stats(rest, deformed, triangles, area="voronoi"):
     Hd = mean_curvature(deformed, t, s, area)
     ok = ~boundary_vertices(t, len(rest))
     ok &= (vertex_areas(rest, t, "barycentric") > 0) & (vertex_areas(deformed, t, "barycentric") > 0)
-    d = np.abs(Hd - Hr)[ok]
+    return np.abs(Hd - Hr)[ok]
+
+
+def curvature_change_stats(rest, deformed, triangles, area="voronoi"):
+    """Statistics of :func:`curvature_change`: dict ``mean, std, p99, max, n`` (floats, n int)."""
+    d = curvature_change(rest, deformed, triangles, area)
     if d.size == 0:
         return {"mean": 0.0, "std": 0.0, "p99": 0.0, "max": 0.0, "n": 0}
     return {"mean": float(d.mean()), "std": float(d.std()), "p99": float(np.percentile(d, 99)),
             "max": float(d.max()), "n": int(d.size)}
+
+
+#: Fixed histogram bins for dH (log-spaced, 10 per decade over [1e-3, 1e3]), shared by every
+#: case and method so histograms from different runs can be compared and overlaid.
+DH_EDGES = np.logspace(-3, 3, 61)
+
+
+def log_histogram(values, edges=DH_EDGES):
+    """Histogram of positive ``values`` (q,) on ``edges`` (b + 1,): dict ``edges`` (b + 1),
+    ``counts`` (b,) int, ``below`` / ``above``: how many values fall outside the edges."""
+    v = np.asarray(values, dtype=np.float64)
+    counts, _ = np.histogram(v, bins=edges)
+    return {"edges": edges.tolist(), "counts": counts.tolist(), "below": int((v < edges[0]).sum()),
+            "above": int((v > edges[-1]).sum())}
 
 
 def _edge_neighbor_normal_sum(Nu, triangles):

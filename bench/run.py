@@ -1,7 +1,15 @@
-"""Run the solver on benchmark cases; one JSON per case in ``bench/results/``.
+"""Run the solver and its peers on benchmark cases; one JSON per case in ``bench/results/``.
 
-    python bench/run.py [--quick] [--cases a,b] [--backend python|igl|auto]
-                        [--set name=value ...] [--timeout SECONDS] [--out DIR] [--save-vertices]
+    python bench/run.py [--quick] [--cases a,b] [--methods ours,arap,laplacian,shapeop]
+                        [--backend python|igl|auto] [--set name=value ...] [--timeout SECONDS]
+                        [--out DIR] [--save-vertices]
+
+Our method's numbers are the top level of ``<case>.json``; each peer of ``bench/peers.py`` is
+under ``peers[<method>]`` (all swept variants, the best one's numbers repeated at its top level),
+measured with the same :func:`quality` function, and ``comparison`` holds the time ratios
+ours/peer and the issue-6 targets (met or missed). ``--methods`` without ``ours`` keeps our
+numbers from the existing file (``comparison.same_run`` then says they are from another run);
+running ours keeps the peers already in the file.
 
 Each case runs in a fresh subprocess (``--worker``) so that ``peak_memory_mb`` (``ru_maxrss`` of
 that process) belongs to that case alone and a crash or timeout cannot take the others down.
@@ -168,6 +176,42 @@ def _make_settings(Settings, values):
     return Settings(**values)
 
 
+def quality(case, x):
+    """All quality numbers of deformed vertices ``x`` (n, 3) on ``case`` (the same for our
+    method and every peer): ``landmark_error_diag100`` {max, rms}, ``fixed_drift_diag100``
+    (largest anchor displacement), ``metrics`` (dH statistics and log histogram, broken
+    triangles, self-intersections, area ratios, volume for closed meshes, dH of the ground
+    truth) and ``rms_to_ground_truth_percent_diag`` when the case has a ground truth."""
+    import numpy as np
+
+    from bench import metrics as M
+
+    rest, T = case.vertices, case.triangles
+    lm_max, lm_rms = M.landmark_error_diag100(x, case.landmarks, case.targets, rest)
+    drift = (float(np.linalg.norm(x[case.fixed] - rest[case.fixed], axis=1).max() * 100
+                   / M.bbox_diagonal(rest)) if len(case.fixed) else 0.0)
+    dh = M.curvature_change(rest, x, T)
+    mt = {
+        "curvature_change": M.curvature_change_stats(rest, x, T),
+        "curvature_change_histogram": M.log_histogram(dh),
+        "flipped_or_collapsed": M.flipped_or_collapsed(rest, x, T),
+        "self_intersections": M.self_intersections(x, T),
+        "self_intersections_rest": M.self_intersections(rest, T),
+        "area_ratio": M.area_ratio_stats(rest, x, T),
+    }
+    out = {"landmark_error_diag100": {"max": lm_max, "rms": lm_rms}, "fixed_drift_diag100": drift,
+           "metrics": mt}
+    if M.is_closed(T):
+        mt["volume_rest"] = M.volume(rest, T)
+        mt["volume"] = M.volume(x, T)
+        mt["relative_volume_change"] = M.relative_volume_change(rest, x, T)
+    if case.ground_truth is not None:
+        out["rms_to_ground_truth_percent_diag"] = M.rms_to_ground_truth_percent_diag(
+            x, case.ground_truth, rest)
+        mt["ground_truth_curvature_change"] = M.curvature_change_stats(rest, case.ground_truth, T)
+    return out
+
+
 def run_case(name, backend="auto", overrides=None, progress_stream=None, save_vertices=None):
     """Solve one case and compute all metrics; returns the result dict (see module doc)."""
     import resource
@@ -189,6 +233,7 @@ def run_case(name, backend="auto", overrides=None, progress_stream=None, save_ve
         "backend_requested": backend, "settings_requested": values,
         "paper_row": case.paper_row, "machine": machine_info(), "git": git_info(),
         "started": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "run_id": os.environ.get("BENCH_RUN_ID"),
     }
     import importlib
 
@@ -225,10 +270,6 @@ def run_case(name, backend="auto", overrides=None, progress_stream=None, save_ve
     n_iter = int(max(indices)) if indices and min(indices) == 0 else len(history)
     total = getattr(result, "total_seconds", None)
     total = float(total) if total is not None else wall
-    lm_max, lm_rms = M.landmark_error_diag100(x, case.landmarks, case.targets, rest)
-    diag = M.bbox_diagonal(rest)
-    drift = (float(np.linalg.norm(x[case.fixed] - rest[case.fixed], axis=1).max() * 100 / diag)
-             if len(case.fixed) else 0.0)
     spi = total / n_iter if n_iter else None
     out.update({
         "status": "ok",
@@ -239,9 +280,7 @@ def run_case(name, backend="auto", overrides=None, progress_stream=None, save_ve
         "cancelled": bool(getattr(result, "cancelled", False)),
         "stop_reason": getattr(result, "stop_reason", None),
         "messages": list(getattr(result, "messages", None) or []),
-        "landmark_error_diag100": {"max": lm_max, "rms": lm_rms},
         "solver_landmark_error_diag100": getattr(result, "landmark_error_diag100", None),
-        "fixed_drift_diag100": drift,
         "total_seconds": total,
         "wall_seconds": wall,
         "seconds_per_iteration": spi,
@@ -258,23 +297,7 @@ def run_case(name, backend="auto", overrides=None, progress_stream=None, save_ve
         return out
 
     tm = time.perf_counter()
-    T = case.triangles
-    mt = {
-        "curvature_change": M.curvature_change_stats(rest, x, T),
-        "flipped_or_collapsed": M.flipped_or_collapsed(rest, x, T),
-        "self_intersections": M.self_intersections(x, T),
-        "self_intersections_rest": M.self_intersections(rest, T),
-        "area_ratio": M.area_ratio_stats(rest, x, T),
-    }
-    if M.is_closed(T):
-        mt["volume_rest"] = M.volume(rest, T)
-        mt["volume"] = M.volume(x, T)
-        mt["relative_volume_change"] = M.relative_volume_change(rest, x, T)
-    if case.ground_truth is not None:
-        out["rms_to_ground_truth_percent_diag"] = M.rms_to_ground_truth_percent_diag(
-            x, case.ground_truth, rest)
-        mt["ground_truth_curvature_change"] = M.curvature_change_stats(rest, case.ground_truth, T)
-    out["metrics"] = mt
+    out.update(quality(case, x))
     out["metrics_seconds"] = time.perf_counter() - tm
     if save_vertices:
         Path(save_vertices).parent.mkdir(parents=True, exist_ok=True)
@@ -300,6 +323,158 @@ def worker_main(args):
         return 1
     _write_json(out_path, data)
     return 0
+
+
+# -------------------------------------------------------------------------------------------
+# Peers (bench/peers.py): one method of one case in this process
+# -------------------------------------------------------------------------------------------
+
+#: a peer variant "reaches the landmarks" when its max landmark error (diag 100) is at most this.
+LM_OK = 1.0
+
+#: cases with large strains, where ours must beat every peer's dH p99 (issue 6). The
+#: Botsch-Sorkine cylinder, cactus and bar are large-rotation, small-strain edits (paper Fig. 12).
+LARGE_STRAIN = ("squarespike", "sphere", "tube", "bunny_grow", "bunny_grow2")
+
+#: the peers whose total time ours is compared against (issue 6).
+TIME_PEERS = ("arap", "laplacian")
+
+
+def pick_best(variants):
+    """Index of the variant a user would keep: the lowest dH p99 among the ok variants whose
+    landmark max error is at most ``LM_OK``; if none reaches the landmarks, the lowest landmark
+    max error; None if no variant is ok."""
+    ok = [i for i, v in enumerate(variants) if v.get("status") == "ok"]
+    if not ok:
+        return None
+    lm = {i: variants[i]["landmark_error_diag100"]["max"] for i in ok}
+    near = [i for i in ok if lm[i] <= LM_OK]
+    if near:
+        return min(near, key=lambda i: variants[i]["metrics"]["curvature_change"]["p99"])
+    return min(ok, key=lambda i: lm[i])
+
+
+def run_peer_method(name, method, save_vertices=None):
+    """Every config of ``bench.peers.VARIANTS[method]`` on case ``name``, each measured with
+    :func:`quality`; the best variant's (:func:`pick_best`) numbers are repeated at the top
+    level. ``peak_memory_mb`` is this process's peak RSS (the method's imports included)."""
+    import resource
+
+    import numpy as np
+
+    from bench import peers
+    from bench.cases import get_case
+
+    case = get_case(name)
+    out = {"method": method, "status": "error", "run_id": os.environ.get("BENCH_RUN_ID"),
+           "started": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+           "baseline_memory_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
+    variants, best_x = [], {}
+    for i, cfg in enumerate(peers.VARIANTS[method]):
+        v = {"config": cfg, "status": "error"}
+        try:
+            r = peers.run_peer(method, case, cfg)
+        except Exception as exc:
+            v["error"] = f"{type(exc).__name__}: {exc}"
+            variants.append(v)
+            continue
+        v.update({"total_seconds": r.seconds, "iterations": r.iterations, "converged": r.converged,
+                  "seconds_per_iteration": r.seconds / r.iterations if r.iterations else None})
+        if r.notes:
+            v["notes"] = r.notes
+        if np.all(np.isfinite(r.vertices)):
+            v["status"] = "ok"
+            v.update(quality(case, r.vertices))
+            best_x[i] = r.vertices
+        else:
+            v["error"] = "non-finite vertices"
+        variants.append(v)
+    out["peak_memory_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    best = pick_best(variants)
+    out.update({"variants": variants, "best": best,
+                "selection": f"lowest dH p99 among variants with landmark max <= {LM_OK} "
+                             "(diag 100), else lowest landmark max"})
+    if best is None:
+        out["error"] = "; ".join(v.get("error", "") for v in variants)
+        return out
+    out["status"] = "ok"
+    for k, val in variants[best].items():
+        out.setdefault(k, val)
+    if save_vertices:
+        np.save(save_vertices, best_x[best])
+        out["vertices_file"] = os.fspath(save_vertices)
+    return out
+
+
+def peer_worker_main(args):
+    """``--worker CASE --method M``: write ``<out>/<CASE>.<M>.part.json`` for the parent."""
+    out_path = Path(args.out) / f"{args.worker}.{args.method}.part.json"
+    save = (Path(args.out) / f"{args.worker}.{args.method}.vertices.npy"
+            if args.save_vertices else None)
+    try:
+        data = run_peer_method(args.worker, args.method, save)
+    except BaseException as exc:
+        data = {"method": args.method, "status": "error", "error": f"{type(exc).__name__}: {exc}",
+                "traceback": traceback.format_exc()}
+        _write_json(out_path, data)
+        print(data["traceback"], file=sys.stderr)
+        return 1
+    _write_json(out_path, data)
+    return 0
+
+
+def run_peer_subprocess(name, method, args):
+    """Run one peer method on one case in a fresh process; returns its result dict."""
+    part = Path(args.out) / f"{name}.{method}.part.json"
+    part.unlink(missing_ok=True)
+    cmd = [sys.executable, os.fspath(Path(__file__).resolve()), "--worker", name,
+           "--method", method, "--out", os.fspath(args.out)]
+    if args.save_vertices:
+        cmd.append("--save-vertices")
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([os.fspath(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=os.fspath(ROOT),
+                              timeout=args.timeout)
+    except subprocess.TimeoutExpired:
+        return {"method": method, "status": "timeout", "error": f"killed after {args.timeout} s"}
+    try:
+        data = json.loads(part.read_text())
+        part.unlink()
+    except (OSError, json.JSONDecodeError):
+        data = {"method": method, "status": "error", "returncode": proc.returncode,
+                "stderr_tail": proc.stderr.splitlines()[-15:]}
+    return data
+
+
+def compare(data):
+    """Ours against the peers stored in one case's result: ``time_ratio_ours_to_peer``
+    (our total seconds / the peer's best variant's), whether both come from the same run, and
+    the issue-6 targets with ``met`` true/false (None when a number is missing)."""
+    ours = data if data.get("status") == "ok" else None
+    peers = {m: p for m, p in (data.get("peers") or {}).items() if p.get("status") == "ok"}
+    out = {"time_ratio_ours_to_peer": {}, "same_run": {}, "targets": {}}
+    for m, p in peers.items():
+        if ours and p.get("total_seconds"):
+            out["time_ratio_ours_to_peer"][m] = ours["total_seconds"] / p["total_seconds"]
+        out["same_run"][m] = bool(ours and ours.get("run_id") and ours.get("run_id") == p.get("run_id"))
+    ours_p99 = ours["metrics"]["curvature_change"]["p99"] if ours else None
+    peer_p99 = {m: p["metrics"]["curvature_change"]["p99"] for m, p in peers.items()}
+    # a peer that stops short of the landmarks did not make the same edit (no motion, no dH)
+    reached = {m: v for m, v in peer_p99.items()
+               if peers[m]["landmark_error_diag100"]["max"] <= LM_OK}
+    below = lambda ref: (None if ours_p99 is None or not ref  # noqa: E731
+                         else all(ours_p99 < v for v in ref.values()))
+    out["targets"]["dH_p99_below_every_peer"] = {
+        "applies": data.get("case") in LARGE_STRAIN, "ours": ours_p99, "peers": peer_p99,
+        "peers_reaching_landmarks": sorted(reached), "met": below(reached),
+        "met_against_all_peers": below(peer_p99),
+        "rule": f"met: ours < the dH p99 of every peer whose landmark max error <= {LM_OK} "
+                "(diag 100); met_against_all_peers: also against peers that stop short"}
+    out["targets"]["total_time_vs"] = {m: out["time_ratio_ours_to_peer"].get(m) for m in TIME_PEERS}
+    out["missed"] = [k for k, t in out["targets"].items()
+                     if isinstance(t, dict) and t.get("applies") and t.get("met") is False]
+    return out
 
 
 # -------------------------------------------------------------------------------------------
@@ -391,6 +566,56 @@ def run_in_subprocess(name, args, bar):
     return rc, time.perf_counter() - t0, tail
 
 
+PEER_METHODS = ("arap", "laplacian", "shapeop")
+
+
+def _read_json(path):
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def _methods(spec, parser):
+    """``(methods, skipped)``: the methods to run (``ours`` and peer names) and ``{peer:
+    reason}`` for peers that cannot run here. Default: ours + every available peer."""
+    from bench.peers import available
+
+    why = available()
+    names = ["ours", *PEER_METHODS] if spec is None else [m.strip() for m in spec.split(",") if m.strip()]
+    bad = [m for m in names if m != "ours" and m not in PEER_METHODS]
+    if bad:
+        parser.error(f"unknown method(s) {', '.join(bad)}; known: ours, {', '.join(PEER_METHODS)}")
+    skipped = {m: why[m] for m in names if m != "ours" and why.get(m)}
+    return [m for m in names if m not in skipped], skipped
+
+
+def _run_peers(name, data, methods, skipped, args, bar):
+    """Run the peer ``methods`` on case ``name``, store them in ``data["peers"]`` (unavailable
+    ones with their reason), add :func:`compare` and write the case file. Returns the number of
+    peers that failed."""
+    peers = data.setdefault("peers", {})
+    failed = 0
+    for m in methods:
+        if m == "ours":
+            continue
+        bar.show(f"{name}: {m}")
+        peers[m] = run_peer_subprocess(name, m, args)
+        if peers[m].get("status") != "ok":
+            failed += 1
+            bar.show(f"{name}: {m} {peers[m].get('status')} {peers[m].get('error', '')}".strip())
+        else:
+            lm = peers[m]["landmark_error_diag100"]["max"]
+            bar.show(f"{name}: {m} ok, lm max {_fmt(lm)}, dH p99"
+                     f" {_fmt(peers[m]['metrics']['curvature_change']['p99'])},"
+                     f" {_fmt(peers[m]['total_seconds'])} s")
+    for m, why in skipped.items():
+        peers[m] = {"method": m, "status": "unavailable", "error": why}
+    data["comparison"] = compare(data)
+    _write_json(Path(args.out) / f"{name}.json", data)
+    return failed
+
+
 def main(argv=None):
     from bench.cases import CASES, QUICK
 
@@ -403,11 +628,14 @@ def main(argv=None):
     p.add_argument("--out", default=os.fspath(DEFAULT_OUT), help="results folder")
     p.add_argument("--save-vertices", action="store_true", help="also write <case>.vertices.npy")
     p.add_argument("--no-summary", action="store_true", help="do not regenerate SUMMARY.md")
+    p.add_argument("--methods", help="comma-separated: ours and/or peers "
+                   f"({', '.join(PEER_METHODS)}); default ours + the peers available here")
     p.add_argument("--worker", help=argparse.SUPPRESS)
+    p.add_argument("--method", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     args.out = Path(args.out).resolve()
     if args.worker:
-        return worker_main(args)
+        return peer_worker_main(args) if args.method else worker_main(args)
 
     names = list(QUICK) if args.quick else list(CASES)
     if args.cases:
@@ -416,17 +644,26 @@ def main(argv=None):
     if unknown:
         p.error(f"unknown case(s) {', '.join(unknown)}; known: {', '.join(CASES)}")
     _parse_sets(args.set)  # validate early
+    methods, skipped = _methods(args.methods, p)
+    os.environ.setdefault("BENCH_RUN_ID", datetime.datetime.now(datetime.timezone.utc)
+                          .strftime("%Y%m%dT%H%M%S") + f"-{os.getpid()}")
 
     bar = Bar(len(names))
     failures = 0
     for name in names:
+        path = args.out / f"{name}.json"
+        old = _read_json(path)
+        if "ours" not in methods:
+            data = old or {"case": name, "status": "missing", "error": "ours not run yet"}
+            failures += _run_peers(name, data, methods, skipped, args, bar)
+            bar.done += 1
+            continue
         bar.show(f"{name}: starting")
         rc, secs, tail = run_in_subprocess(name, args, bar)
+        data = _read_json(path) or {"case": name, "status": "missing"}
+        data["peers"] = dict((old or {}).get("peers") or {})
+        failures += _run_peers(name, data, methods, skipped, args, bar)
         bar.done += 1
-        try:
-            data = json.loads((args.out / f"{name}.json").read_text())
-        except Exception:
-            data = {"status": "missing"}
         if data.get("status") == "ok":
             lm = data.get("landmark_error_diag100") or {}
             bar.show(f"{name}: ok, {data.get('iterations')} it, lm max {_fmt(lm.get('max'))},"

@@ -56,7 +56,7 @@ def test_run_quick_subset_with_fake_solver(tmp_path):
     env = dict(os.environ, BENCH_SOLVER_MODULE="fake_solver_api",
                PYTHONPATH=os.pathsep.join([str(tmp_path), str(ROOT)]))
     cmd = [sys.executable, str(ROOT / "bench" / "run.py"), "--cases", "squarespike,sphere", "--save-vertices",
-           "--backend", "python", "--out", str(out), "--set", "max_iters=3"]
+           "--backend", "python", "--out", str(out), "--set", "max_iters=3", "--methods", "ours"]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert "squarespike: it 3" in proc.stderr                 # progress bar lines
@@ -84,7 +84,8 @@ def test_run_records_solver_errors(tmp_path):
     out = tmp_path / "results"
     env = dict(os.environ, BENCH_SOLVER_MODULE="fake_solver_api",
                PYTHONPATH=os.pathsep.join([str(tmp_path), str(ROOT)]))
-    cmd = [sys.executable, str(ROOT / "bench" / "run.py"), "--cases", "squarespike", "--out", str(out)]
+    cmd = [sys.executable, str(ROOT / "bench" / "run.py"), "--cases", "squarespike", "--out", str(out),
+           "--methods", "ours"]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 1
     d = json.loads((out / "squarespike.json").read_text())
