@@ -23,6 +23,8 @@ which methods can run here (and why not). Metrics are computed by the caller wit
   constraint per edge (length ratio in [1, 1], weight 1), plus a bending constraint per interior
   edge that is not flat at rest (weight 1; ShapeOp returns NaN for flat stencils) -- the paper's Fig. 8 / 16 setups, gamma swept as in Fig. 16 (1e2, 1e4, 1e6).
   Iterated in chunks until no vertex moves more than ``tol`` x diag per chunk (or ``max_iters``).
+- ``elastic``: direct elastic simulation with our own thin shell at the identity plastic state
+  (no plasticity), landmarks as a penalty, bending stiffness ratio ``gamma`` 1 and 1e3 (Fig. 9g/h).
 """
 
 import time
@@ -31,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["PeerRun", "VARIANTS", "available", "run_peer", "arap", "laplacian", "shapeop",
-           "interior_edge_quads"]
+           "elastic", "interior_edge_quads"]
 
 
 @dataclass
@@ -205,19 +207,90 @@ def shapeop(case, gamma=1e4, shape="similarity", tol=1e-6, max_iters=1000, chunk
 
 
 # -------------------------------------------------------------------------------------------
+# Direct elastic simulation (plasticity off, landmarks as a penalty; paper Fig. 9g)
+# -------------------------------------------------------------------------------------------
+
+def _no_flip(x_new, x_old, faces):
+    """True if no triangle flips (normal reverses) or shrinks below 1e-3 of its area."""
+    def normals(x):
+        return np.cross(x[faces[:, 1]] - x[faces[:, 0]], x[faces[:, 2]] - x[faces[:, 0]])
+    N1, N0 = normals(x_new), normals(x_old)
+    ratio = np.linalg.norm(N1, axis=1) / np.linalg.norm(N0, axis=1)
+    return bool(np.all((N1 * N0).sum(1) > 0) and np.all(ratio > 1e-3))
+
+
+def elastic(case, gamma=1.0, weight=1e4, thickness=0.01, poisson=0.3, max_iters=200,
+            max_move=0.05):
+    """Our shell (``plastic_deform.solver.shell``, StVK on the fundamental forms, Young's
+    modulus 1) at the identity plastic state, mesh scaled to unit diagonal, anchors fixed,
+    landmarks pulled by ``(weight / k) / 2 * sum_l |x_l - t_l|^2``. ``gamma`` scales the bending
+    stiffness (thickness ``h = thickness * gamma^(1/3)``, bending ~ h^3, as in Fig. 9g/h).
+    Projected Newton (per-element PSD Hessians + penalty Gauss-Newton term), each step capped at
+    ``max_move`` x diag per vertex, backtracking on the total energy without flipping a
+    triangle; converged when the Newton decrement is below 1e-10 of the energy."""
+    import scipy.sparse as sp
+
+    from plastic_deform.solver.backend import get_backend
+    from plastic_deform.solver.plasticity import identity_plasticity
+    from plastic_deform.solver.shell import Dofs, Shell
+
+    t0 = time.perf_counter()
+    V, F = case.vertices, case.triangles
+    n, lm = len(V), case.landmarks
+    center, scale = 0.5 * (V.min(0) + V.max(0)), _diag(V)
+    X, T = (V - center) / scale, ((case.targets - center) / scale).ravel()
+    backend = get_backend("auto")
+    fixed = np.zeros((n, 3), bool)
+    fixed[case.fixed] = True
+    dofs = Dofs(n, fixed)
+    shell = Shell(X, backend.topology(F, n), dofs, thickness * gamma ** (1 / 3), poisson)
+    plastic = shell.forms(identity_plasticity(len(F)))
+    C = dofs.x_to_free_rows(lm)
+    w = weight / len(lm)
+
+    def total(x):
+        r = x[lm].ravel() - T
+        return shell.energy(x, plastic) + 0.5 * w * (r @ r)
+
+    x, converged, it = X.copy(), False, 0
+    for it in range(1, max_iters + 1):
+        d = shell.derivatives(x, plastic, hessian=True, project=True)
+        g = d["gradient"] + w * (C.T @ (x[lm].ravel() - T))
+        H = (d["K"] + w * (C.T @ C)).tocsc()
+        H = H + sp.identity(H.shape[0], format="csc") * (1e-10 * abs(H.diagonal()).mean())
+        dy = -backend.factor(H).solve(g)
+        E0, slope = total(x), float(g @ dy)
+        if -slope <= 1e-10 * abs(E0):
+            converged = True
+            break
+        step = min(1.0, max_move / float(np.abs(dy).max()))
+        for _ in range(30):
+            x_new = dofs.add(x, dy, step)
+            if _no_flip(x_new, x, F) and total(x_new) <= E0 + 1e-4 * step * slope:
+                break
+            step *= 0.5
+        else:
+            break
+        x = x_new
+    return PeerRun(x * scale + center, time.perf_counter() - t0, it, converged)
+
+
+# -------------------------------------------------------------------------------------------
 # Registry
 # -------------------------------------------------------------------------------------------
 
-METHODS = {"arap": arap, "laplacian": laplacian, "shapeop": shapeop}
+METHODS = {"arap": arap, "laplacian": laplacian, "shapeop": shapeop, "elastic": elastic}
 
 #: configs swept per method (the paper: "we tweaked constraint weights").
 VARIANTS = {
     "arap": [{}],
     "laplacian": [{"repeat": 1}, {"repeat": 10}],
     "shapeop": [{"shape": s, "gamma": g} for s in ("similarity", "strain") for g in (1e2, 1e4, 1e6)],
+    "elastic": [{"gamma": 1.0}, {"gamma": 1e3}],
 }
 
-_MODULES = {"arap": "igl", "laplacian": "bpy", "shapeop": "compas_shapeop._shapeop"}
+_MODULES = {"arap": "igl", "laplacian": "bpy", "shapeop": "compas_shapeop._shapeop",
+            "elastic": "plastic_deform.solver.shell"}
 
 
 def available():

@@ -1,6 +1,6 @@
 """Run the solver and its peers on benchmark cases; one JSON per case in ``bench/results/``.
 
-    python bench/run.py [--quick] [--cases a,b] [--methods ours,arap,laplacian,shapeop]
+    python bench/run.py [--quick] [--cases a,b] [--methods ours,arap,laplacian,shapeop,elastic]
                         [--backend python|igl|auto] [--set name=value ...] [--timeout SECONDS]
                         [--out DIR] [--save-vertices]
 
@@ -566,7 +566,7 @@ def run_in_subprocess(name, args, bar):
     return rc, time.perf_counter() - t0, tail
 
 
-PEER_METHODS = ("arap", "laplacian", "shapeop")
+PEER_METHODS = ("arap", "laplacian", "shapeop", "elastic")
 
 
 def _read_json(path):
