@@ -1,20 +1,25 @@
 """Background solves: one worker thread per object, results handed back through a queue.
 
-The worker never touches bpy. ``pump()`` runs on the main thread (the modal operator's timer
-calls it; headless code and tests call it directly): it drains the queues, records progress and
-writes finished results. With ``preview=True`` (the modal Solve) it also writes the newest
+The worker never touches bpy. By default it only relays a child process that runs the solver
+(``solver.worker``; preference *Solve in a Separate Process*): long C calls then hold the child's
+GIL, never Blender's, and cancel kills the child at once. ``pump()`` runs on the main thread (the
+modal operator's timer calls it; headless code and tests call it directly): it drains the
+queues, records progress and writes finished results. With ``preview=True`` (the modal Solve) it also writes the newest
 iterate into the result shape key, so the viewport shows the solve converging; a solve that does
 not finish (cancel, failure, refused result) puts the keys back as they were.
 """
 
+import os
 import queue
+import sys
 import threading
 import time
 
 import bpy
 import numpy as np
 
-from . import data
+from ..solver import worker
+from . import data, props
 
 _jobs = {}  # object session_uid -> running Job
 last = {}  # object session_uid -> (level, message) of the last finished job, for the panel
@@ -69,7 +74,9 @@ class Job:
         self._snapshot = None  # shape keys before the first preview write
         self.previewed = 0  # iterates written so far
         self.queue = queue.Queue()
-        self.cancel = threading.Event()
+        self.cancel = _Cancel()
+        self.in_process = use_process()  # else the solver runs in the worker thread itself
+        self.child = None  # the solver.worker.Child while it runs
         self.history = []  # iteration dicts, in order, with "elapsed" added
         self.state = "running"  # then "finished", "cancelled", "refused" or "failed"
         self.level, self.message = 'INFO', ""
@@ -87,14 +94,34 @@ class Job:
         return time.perf_counter() - self.started
 
     def _work(self):
-        def progress(iteration, vertices):
-            self.queue.put(("iteration", dict(iteration.as_dict(), elapsed=self.elapsed()),
-                            vertices if self.preview else None))
-
         try:
-            self.queue.put(("done", solve_problem(self.problem, progress, self.cancel)))
+            if self.in_process:
+                self._relay()
+            else:
+                self.queue.put(("done", solve_problem(self.problem, self._progress, self.cancel)))
         except BaseException as err:  # handed to the main thread, which reports it
             self.queue.put(("error", err))
+
+    def _progress(self, iteration, vertices):
+        self.queue.put(("iteration", dict(iteration.as_dict(), elapsed=self.elapsed()),
+                        vertices if self.preview else None))
+
+    def _relay(self):
+        """Start the child process and pass its messages on; cancel kills it."""
+        self.child = child = worker.Child(dict(solve_arguments(self.problem), preview=self.preview))
+        self.cancel.on_set = child.kill
+        if self.cancel.is_set():
+            child.kill()
+        for kind, payload, *rest in child.messages():
+            if kind == "iteration":
+                self.queue.put(("iteration", dict(payload, elapsed=self.elapsed()), rest[0]))
+            else:
+                self.queue.put((kind, payload))
+                return
+        if self.cancel.is_set():
+            self.queue.put(("done", None))  # killed: no result, nothing to write
+        else:
+            raise RuntimeError(f"The solver process ended unexpectedly (exit code {child.exit_code}).")
 
     def pump(self):
         """Apply what the worker sent so far (main thread only). Returns True once done."""
@@ -141,9 +168,10 @@ class Job:
     def _finish(self, result):
         self.result = result
         p = self.problem
-        if result.cancelled:
+        if result is None or result.cancelled:
+            done = self.history[-1]["index"] if self.history else 0
             self._end("cancelled", 'WARNING', f"Solve of '{p.name}' cancelled after "
-                      f"{steps(result)} iterations; the mesh is unchanged.")
+                      f"{done} iterations; the mesh is unchanged.")
             return
         try:
             self.key = data.write(p, result, self._snapshot.key_name if self._snapshot else None)
@@ -169,14 +197,38 @@ class Job:
             self._end("cancelled", 'WARNING', f"Solve of '{self.problem.name}' stopped.")
 
 
-def solve_problem(problem, progress=None, cancel=None):
-    """Run the solver on a gathered Problem (pure numpy; safe on any thread)."""
-    from ..solver import solve
+class _Cancel(threading.Event):
+    """The job's cancel flag; setting it also runs ``on_set`` (kills the child process)."""
 
+    on_set = None
+
+    def set(self):
+        super().set()
+        if self.on_set is not None:
+            self.on_set()
+
+
+def use_process():
+    """Solve in a child process unless the preferences say otherwise (default: yes) or this
+    Python cannot start one (``sys.executable`` is not a Python interpreter)."""
+    prefs = props.preferences()
+    python = os.path.basename(sys.executable or "").lower()
+    return (prefs is None or prefs.solve_in_process) and python.startswith("python")
+
+
+def solve_arguments(problem):
+    """The keyword arguments of ``solver.solve`` for a gathered Problem."""
     p = problem
-    return solve(p.vertices, p.triangles, p.landmarks, p.targets, fixed=p.fixed,
-                 settings=p.settings, progress=progress, cancel=cancel,
-                 warm_start=p.warm_start, weights=p.weights)
+    return dict(vertices=p.vertices, triangles=p.triangles, landmarks=p.landmarks,
+                targets=p.targets, fixed=p.fixed, settings=p.settings,
+                warm_start=p.warm_start, weights=p.weights)
+
+
+def solve_problem(problem, progress=None, cancel=None):
+    """Run the solver on a gathered Problem in this process (pure numpy; safe on any thread)."""
+    from .. import solver
+
+    return solver.solve(progress=progress, cancel=cancel, **solve_arguments(problem))
 
 
 def steps(result):

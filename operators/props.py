@@ -157,7 +157,26 @@ def _clean(value):
     return float(f"{value:.7g}") if isinstance(value, float) else value
 
 
-CLASSES = (Landmark, MeshSettings)
+class Preferences(bpy.types.AddonPreferences):
+    bl_idname = __package__.rpartition(".")[0]  # the extension's package
+
+    solve_in_process: BoolProperty(
+        name="Solve in a Separate Process", default=True,
+        description="Run each background solve in its own Python process: the interface never "
+        "stutters and Cancel is instant. Off: solve in a thread of Blender (starts about 0.5 s "
+        "sooner, but large meshes can freeze the interface for a moment)")
+
+    def draw(self, _context):
+        self.layout.prop(self, "solve_in_process")
+
+
+def preferences():
+    """The add-on preferences, or None when registered without the add-on system (scripts)."""
+    addon = bpy.context.preferences.addons.get(Preferences.bl_idname)
+    return addon.preferences if addon is not None else None
+
+
+CLASSES = (Landmark, MeshSettings, Preferences)
 
 
 def register():

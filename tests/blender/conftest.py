@@ -60,8 +60,10 @@ else:
     @pytest.fixture
     def gated(monkeypatch):
         """A stand-in solve that reports iteration 0, then waits for cancel: for the threading,
-        queue and cancel mechanics only. Returns the threads it ran on."""
+        queue and cancel mechanics only (so jobs solve in their worker thread, not a child
+        process). Returns the threads it ran on."""
         calls = []
+        monkeypatch.setattr(jobs, "use_process", lambda: False)
 
         def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, *,
                   progress=None, cancel=None, warm_start=None, weights=None):

@@ -1,5 +1,5 @@
-"""The repository root loads as a Blender extension (``bl_ext.<repo>.plastic_deform``), solves,
-and disables cleanly. Runs in a fresh bpy process: the extension repo must exist before
+"""The repository root loads as a Blender extension (``bl_ext.<repo>.plastic_deform``), solves
+(synchronously, in a child process and in a thread, per its preference) and disables cleanly. Runs in a fresh bpy process: the extension repo must exist before
 ``import bpy``, and the test session already registered the add-on under ``plastic_deform``."""
 
 import os
@@ -39,6 +39,18 @@ SCRIPT = textwrap.dedent("""
     bpy.context.view_layer.objects.active = obj
     assert bpy.ops.plastic_deform.solve() == {"FINISHED"}
     assert obj.data.shape_keys.key_blocks.get("Plastic Deform")
+    # Background solves: in a child process that loads the solver under the extension's name
+    # (its results unpickle as this process's classes), or in a thread if the preference says so.
+    import time
+    jobs, solver = sys.modules[name + ".operators.jobs"], sys.modules[name + ".solver"]
+    prefs = bpy.context.preferences.addons[name].preferences
+    for in_process in (True, False):
+        prefs.solve_in_process = in_process
+        job = jobs.start(obj)
+        while not job.pump():
+            time.sleep(0.01)
+        assert job.in_process == in_process and job.state == "finished", job.message
+        assert type(job.result) is solver.SolveResult and job.history
     bpy.ops.preferences.addon_disable(module=name)
     assert not hasattr(bpy.types, "PLASTIC_DEFORM_OT_solve")
     print("EXTENSION OK", flush=True)

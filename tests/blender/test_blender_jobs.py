@@ -1,12 +1,10 @@
-"""The background path: worker thread + queue, drained by ``jobs.pump()`` (what the modal timer
-calls; headless there is no event loop, so the tests call it). Cancel, one solve per object,
-changes to the object while solving, file load and unregister during a solve, responsiveness."""
+"""The background path: worker thread (relaying a child process, or solving itself) + queue,
+drained by ``jobs.pump()`` (what the modal timer calls; headless there is no event loop, so the
+tests call it). Cancel, one solve per object, changes to the object while solving, file load
+and unregister during a solve, a dying child, responsiveness."""
 
-import sys
 import threading
 import time
-import traceback
-from pathlib import Path
 
 import bmesh
 import bpy
@@ -84,21 +82,49 @@ def test_cancel_is_prompt_and_leaves_mesh_unchanged(gated):
     assert obj.data.shape_keys is None and data.STATE not in obj.data
 
 
-def test_cancel_real_solver():
-    obj = u.make_sphere(subdivisions=4)
+def _solving(subdivisions=4):
+    """A real solve in its child process, past its first iteration."""
+    obj = u.make_sphere(subdivisions=subdivisions)
     _ready(obj, max_iters=50)
-    job = jobs.start(obj)
+    job = jobs.start(obj, preview=True)
     end = time.perf_counter() + 60
     while not job.history and not job.pump():
         assert time.perf_counter() < end
         time.sleep(0.005)
+    assert job.in_process and job.child is not None and not job.done
+    return obj, job
+
+
+def test_cancel_real_solver_kills_the_child_at_once():
+    obj, job = _solving(subdivisions=5)  # 10k triangles: one iteration takes seconds
     t = time.perf_counter()
     job.cancel.set()
     _wait(job)
-    assert time.perf_counter() - t < 3.0
-    assert job.state in ("cancelled", "finished")  # it may have converged just before
-    if job.state == "cancelled":
-        assert obj.data.shape_keys is None
+    assert time.perf_counter() - t < 0.5
+    assert job.state == "cancelled" and "unchanged" in job.message
+    assert job.child.proc.poll() is not None
+    assert obj.data.shape_keys is None  # the previews were taken back
+
+
+@pytest.mark.parametrize("how", ["file load", "unregister"])
+def test_child_is_stopped_with_the_file_or_the_add_on(how):
+    _obj, job = _solving()
+    if how == "file load":
+        bpy.ops.wm.read_homefile(use_empty=True)
+    else:
+        plastic_deform.unregister()
+        plastic_deform.register()
+    assert job.state == "cancelled" and not job.thread.is_alive()
+    assert job.child.proc.poll() is not None and not jobs._jobs
+
+
+def test_child_that_dies_is_reported():
+    obj, job = _solving()
+    job.child.proc.kill()  # not a cancel: e.g. the OS killed it for memory
+    _wait(job)
+    assert job.state == "failed" and job.level == 'ERROR'
+    assert "solver process ended unexpectedly" in job.message
+    assert obj.data.shape_keys is None
 
 
 def test_one_solve_per_object(gated):
@@ -154,6 +180,7 @@ def test_object_changed_while_solving_is_not_written(monkeypatch, change):
         return real(*args, **kw)
 
     monkeypatch.setattr(solver, "solve", slow)
+    monkeypatch.setattr(jobs, "use_process", lambda: False)  # the stand-in lives in this process
     job = jobs.start(obj)
     change(obj)
     gate.set()
@@ -206,26 +233,14 @@ def test_unregister_joins_worker(gated):
         plastic_deform.register()
 
 
-def _frames(thread, depth=3):
-    """The innermost frames of ``thread`` (file:line function), innermost last."""
-    frame = sys._current_frames().get(thread.ident)
-    stack = traceback.extract_stack(frame) if frame is not None else []
-    return " <- ".join(f"{Path(f.filename).name}:{f.lineno} {f.name}" for f in reversed(stack[-depth:]))
-
-
 @pytest.mark.parametrize("backend", ["python", "igl"])
 def test_main_thread_stays_responsive(backend):
-    """While the worker solves a ~20k-triangle mesh (with the live preview), a 10 ms main-thread
-    loop never stalls > 100 ms, and pump() (previews, writing the result) stays < 100 ms.
+    """While a ~20k-triangle mesh solves (with the live preview), a 10 ms main-thread loop never
+    stalls > 100 ms, and pump() (previews, writing the result) stays < 100 ms.
 
-    Measured (bpy 4.2.23, scipy 1.14.1, libigl 2.6.3, shared 2-core machine at load 6-7, solver
-    at b7f69e0), max gap per backend: python 0.33 s, auto (igl+superlu) 0.34 s, igl 27 s.
-    python/auto: the GIL is held in Shell.__init__ (np.unique in _Pattern.__init__, shell.py:74,
-    for K_pattern and B_pattern: 0.26-0.34 s each; np.repeat, shell.py:114: 0.19-0.29 s) and at
-    the start of every scipy splu (get_perm_c/sp_preorder run before SLU_BEGIN_THREADS in
-    _superluobject.c: 0.15-0.5 s on the regularizer blocks); igl: 7-27 s per gap inside
-    igl.min_quad_with_fixed_precompute (igl_backend.py _IglFactor). A gap > 100 ms ends the igl
-    test early as xfail naming where the worker was (its solve takes > 60 s otherwise)."""
+    The solve runs in a child process (``solver.worker``): in a worker thread of this process
+    the GIL was held for 0.15-0.5 s by numpy sorts and SuperLU preordering (python/auto) and
+    7-27 s by igl.min_quad_with_fixed_precompute (igl), all of which froze the main thread."""
     if backend == "igl" and igl_import_error():
         pytest.skip("libigl is not installed")
     obj = u.make_sphere(subdivisions=6)  # 20480 triangles
@@ -233,31 +248,26 @@ def test_main_thread_stays_responsive(backend):
     _ready(obj, max_iters=1)
     obj.plastic_deform.backend = backend
     job = jobs.start(obj, preview=True)
-    gaps, pumps, last, where = [], [], time.perf_counter(), ""
+    assert job.in_process
+    gaps, pumps, last = [], [], time.perf_counter()
     while True:
         t = time.perf_counter()
         done = job.pump()
         pumps.append(time.perf_counter() - t)
         if done:
             break
-        before = _frames(job.thread)
         time.sleep(0.01)
         now = time.perf_counter()
         gaps.append(now - last)
-        if gaps[-1] >= 0.1 and not where:
-            where = f"{gaps[-1] * 1000:.0f} ms, worker before: {before}; after: {_frames(job.thread)}"
-            if backend == "igl":
-                job.stop()
-                break
         last = now
         assert now - job.started < 600
-    if job.state != "cancelled":
-        assert job.state == "finished", job.message
-        assert job.previewed >= 1 and obj.active_shape_key.name == "Plastic Deform"
+    assert job.state == "finished", job.message
+    assert job.result.backend.startswith(backend)
+    assert job.previewed >= 1 and obj.active_shape_key.name == "Plastic Deform"
+    print(f"{backend}: {job.elapsed():.1f} s, max main-thread gap {max(gaps) * 1000:.0f} ms, "
+          f"max pump {max(pumps) * 1000:.0f} ms")
     assert max(pumps) < 0.1, f"pump() (incl. previews, writing the result) took {max(pumps) * 1000:.0f} ms"
-    if max(gaps) >= 0.1:
-        # The solver holds the GIL in long C calls (see the docstring; solver-side).
-        pytest.xfail(f"main thread blocked {max(gaps) * 1000:.0f} ms max by the solver; first: {where}")
+    assert max(gaps) < 0.1, f"main thread blocked {max(gaps) * 1000:.0f} ms"
 
 
 class _Modal:
@@ -332,6 +342,7 @@ def _stub_solver(monkeypatch, offsets, finish=True):
                                   settings, {})
 
     monkeypatch.setattr(solver, "solve", solve)
+    monkeypatch.setattr(jobs, "use_process", lambda: False)
     return gate
 
 
