@@ -1,7 +1,8 @@
 """Blender side of Plastic Deform: data translation (``data``), background jobs (``jobs``),
-operators (``ops``) and the pipeline API (``api``). The UI lives in ``ui/`` and only draws."""
+operators (``ops``, baking: ``bake``) and the pipeline API (``api``). The UI lives in ``ui/``
+and only draws."""
 
-from . import jobs, live, ops, props
+from . import bake, jobs, live, ops, props
 
 
 def register():
@@ -9,9 +10,11 @@ def register():
     ops.register()
     jobs.register()
     live.register()
+    bake.register()
 
 
 def unregister():
+    bake.unregister()
     live.unregister()
     jobs.unregister()
     ops.unregister()

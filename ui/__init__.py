@@ -2,7 +2,7 @@
 
 import bpy
 
-from ..operators import data, jobs, props
+from ..operators import bake, data, jobs, props
 
 
 class PLASTIC_DEFORM_UL_landmarks(bpy.types.UIList):
@@ -70,6 +70,13 @@ class PLASTIC_DEFORM_PT_main(_Panel, bpy.types.Panel):
         if job is None:
             row.operator("plastic_deform.solve", icon='PLAY')
         row.prop(obj.plastic_deform, "live", toggle=True, icon='REC')
+        baking = bake.running(obj)
+        if baking is not None:
+            _draw_bake(layout, baking)
+        elif job is None:
+            row = layout.row(align=True)
+            row.operator("plastic_deform.bake_shape_key", icon='SHAPEKEY_DATA')
+            row.operator("plastic_deform.bake_animation", icon='RENDER_ANIMATION')
         if job is None:
             level, message = jobs.last.get(obj.session_uid, ('INFO', ""))
             if message:
@@ -108,6 +115,13 @@ class PLASTIC_DEFORM_PT_settings(_Panel, bpy.types.Panel):
         layout.prop(s, "key_name")
         layout.prop(s, "new_key")
         layout.prop(s, "warm_start")
+
+
+def _draw_bake(layout, baking):
+    """Bake Animation progress (the frame's solve is drawn below it like any solve)."""
+    n = len(baking.frames)
+    layout.box().progress(factor=baking.index / n, type='BAR',
+                          text=f"Baking frame {baking.current()} ({baking.index + 1} of {n})")
 
 
 def _wrap(text, width):
