@@ -189,12 +189,13 @@ class Job:
             del _jobs[self.problem.uid]
         last[self.problem.uid] = (level, message)
 
-    def stop(self):
+    def stop(self, why="stopped"):
         """Cancel and wait for the worker; nothing is written."""
         self.cancel.set()
         self.thread.join()
         if not self.done:
-            self._end("cancelled", 'WARNING', f"Solve of '{self.problem.name}' stopped.")
+            self._end("cancelled", 'WARNING', f"Solve of '{self.problem.name}' {why}; the mesh "
+                      "is unchanged.")
 
 
 class _Cancel(threading.Event):
@@ -272,22 +273,32 @@ def pump():
     return [job for job in list(_jobs.values()) if job.pump()]
 
 
-def stop_all():
+def stop_all(why="stopped"):
     for job in list(_jobs.values()):
-        job.stop()
+        job.stop(why)
 
 
 @bpy.app.handlers.persistent
 def _on_load_pre(*_args):
-    stop_all()  # the objects a worker solves are about to disappear
+    stop_all("stopped: another file is loading")  # its objects are about to disappear
+
+
+@bpy.app.handlers.persistent
+def _on_undo_pre(*_args):
+    stop_all("cancelled by undo")  # its result would land on a state the artist has left
+
+
+_HANDLERS = (("load_pre", _on_load_pre), ("undo_pre", _on_undo_pre), ("redo_pre", _on_undo_pre))
 
 
 def register():
-    bpy.app.handlers.load_pre.append(_on_load_pre)
+    for name, fn in _HANDLERS:
+        getattr(bpy.app.handlers, name).append(fn)
 
 
 def unregister():
-    if _on_load_pre in bpy.app.handlers.load_pre:
-        bpy.app.handlers.load_pre.remove(_on_load_pre)
-    stop_all()
+    for name, fn in _HANDLERS:
+        if fn in getattr(bpy.app.handlers, name):
+            getattr(bpy.app.handlers, name).remove(fn)
+    stop_all("stopped: the add-on was disabled")
     last.clear()

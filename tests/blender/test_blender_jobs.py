@@ -82,10 +82,11 @@ def test_cancel_is_prompt_and_leaves_mesh_unchanged(gated):
     assert obj.data.shape_keys is None and data.STATE not in obj.data
 
 
-def _solving(subdivisions=4):
+def _solving(subdivisions=4, obj=None):
     """A real solve in its child process, past its first iteration."""
-    obj = u.make_sphere(subdivisions=subdivisions)
-    _ready(obj, max_iters=50)
+    if obj is None:
+        obj = u.make_sphere(subdivisions=subdivisions)
+        _ready(obj, max_iters=50)
     job = jobs.start(obj, preview=True)
     end = time.perf_counter() + 60
     while not job.history and not job.pump():
@@ -116,6 +117,23 @@ def test_child_is_stopped_with_the_file_or_the_add_on(how):
         plastic_deform.register()
     assert job.state == "cancelled" and not job.thread.is_alive()
     assert job.child.proc.poll() is not None and not jobs._jobs
+
+
+@pytest.mark.parametrize("step", ["undo", "redo"])
+def test_undo_or_redo_during_a_solve_cancels_it(step):
+    bpy.ops.ed.undo_push(message="start")  # the bpy module starts with undo off
+    obj = u.make_sphere(subdivisions=4)
+    _ready(obj, max_iters=50)
+    bpy.ops.ed.undo_push(message="landmarks")
+    data.landmark_empties(obj)[0].location.x += 0.2
+    bpy.ops.ed.undo_push(message="moved")
+    if step == "redo":
+        bpy.ops.ed.undo()
+    _obj, job = _solving(obj=bpy.data.objects["Ball"])
+    getattr(bpy.ops.ed, step)()
+    assert job.state == "cancelled" and "cancelled by undo" in job.message
+    assert job.child.proc.poll() is not None and not jobs._jobs
+    assert bpy.data.objects["Ball"].data.shape_keys is None  # the previews were taken back
 
 
 def test_child_that_dies_is_reported():
