@@ -105,7 +105,8 @@ def summary_markdown(results):
             lines += ["| case | " + " | ".join(keys) + " |", "|" + "---|" * (len(keys) + 1)]
             for name, t in timing_rows:
                 lines.append(f"| {name} | " + " | ".join(_f(t.get(k)) for k in keys) + " |")
-    lines += ["", "## Peers (DESIGN §11)", "",
+    lines += peer_markdown(results)
+    lines += ["", "## Peers as measured for DESIGN §11 (earlier, for reference)", "",
               "| case | ARAP (libigl) | Blender Laplacian Deform | ShapeOp |", "|---|---|---|---|"]
     lines += [f"| {a} | {b} | {c} | {e} |" for a, b, c, e in PEERS]
     machines = {json.dumps({k: v for k, v in d["machine"].items() if k != "loadavg_1min"},
@@ -120,6 +121,95 @@ def summary_markdown(results):
     if commits:
         lines += ["", f"Commits: {', '.join(commits)}"]
     return "\n".join(lines) + "\n"
+
+
+METHOD_ORDER = ("ours", "arap", "laplacian", "shapeop", "elastic")
+
+
+def _methods(d):
+    """``[(method, result)]`` of one case: ours (top level) then its peers, in METHOD_ORDER."""
+    out = [("ours", d)] if d.get("status") == "ok" else [("ours", {"status": d.get("status")})]
+    peers = d.get("peers") or {}
+    out += [(m, peers[m]) for m in METHOD_ORDER if m in peers]
+    out += [(m, p) for m, p in peers.items() if m not in METHOD_ORDER]
+    return out
+
+
+def _met(t):
+    if t is None or t.get("met") is None:
+        return "-"
+    return "met" if t["met"] else "**missed**"
+
+
+def peer_markdown(results):
+    """Overview of the issue-6 targets and one method table per case (lines)."""
+    with_peers = [d for d in results if d.get("peers")]
+    if not with_peers:
+        return []
+    lines = ["", "## Ours against the peers (same landmarks and anchors)", "",
+             "Peers (`bench/peers.py`): libigl ARAP (hard constraints, iterated to convergence), "
+             "Blender's Laplacian Deform modifier (bpy, soft anchors: single-vertex handles stop "
+             "short), ShapeOp (compas-shapeop: closeness + similarity or edge strain, + bending; "
+             "closeness weight swept), direct elastic simulation (our shell with plasticity off, "
+             "landmark penalty; bending ratio 1 and 1e3). Each peer's row is its best swept "
+             "variant: lowest dH p99 among variants within landmark error 1 (diag 100), else the "
+             "closest to the landmarks. Time ratio = our total seconds / the peer's (setup + "
+             "solve); `same run` says whether both were measured in one `bench/run.py` call.",
+             "dH target (large-strain cases): our dH p99 below every peer that reaches the "
+             "landmarks (error <= 1); 'vs all' also counts peers that stop short.", "",
+             "| case | ours dH p99 | lowest peer dH p99 (reaching landmarks) | dH target | vs all "
+             "peers | ours / ARAP time | ours / Laplacian time | same run | plot |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for d in with_peers:
+        c = d.get("comparison") or {}
+        t = (c.get("targets") or {}).get("dH_p99_below_every_peer") or {}
+        reach = {m: v for m, v in (t.get("peers") or {}).items()
+                 if m in (t.get("peers_reaching_landmarks") or [])}
+        low = min(reach.items(), key=lambda kv: kv[1]) if reach else None
+        applies = t.get("applies")
+        target = _met(t) if applies else f"n/a ({_met(t)})"
+        vs_all = ("-" if t.get("met_against_all_peers") is None else
+                  "below" if t["met_against_all_peers"] else "not below")
+        ratio = c.get("time_ratio_ours_to_peer") or {}
+        same = c.get("same_run") or {}
+        lines.append(f"| {d['case']} | {_f(t.get('ours'))} | "
+                     + (f"{_f(low[1])} ({low[0]})" if low else "-")
+                     + f" | {target} | {vs_all} | {_f(ratio.get('arap'))} | "
+                     f"{_f(ratio.get('laplacian'))} | "
+                     f"{'yes' if same and all(same.values()) else 'no'} | "
+                     f"[png](plots/{d['case']}_dH.png) |")
+    hdr = ["method", "variant", "lm err max", "dH mean", "dH p99", "dH max", "self-int",
+           "broken tri", "vol change", "RMS to GT % diag", "it", "total s", "ours / peer time",
+           "peak MB"]
+    for d in with_peers:
+        ratio = (d.get("comparison") or {}).get("time_ratio_ours_to_peer") or {}
+        lines += ["", f"### {d['case']}", "", f"![dH histogram](plots/{d['case']}_dH.png)", "",
+                  "| " + " | ".join(hdr) + " |", "|" + "---|" * len(hdr)]
+        for m, r in _methods(d):
+            if r.get("status") != "ok":
+                lines.append(f"| {m} | **{r.get('status')}** {(r.get('error') or '')[:70]} |"
+                             + " - |" * (len(hdr) - 2))
+                continue
+            mt = r.get("metrics") or {}
+            dh = mt.get("curvature_change") or {}
+            vol = mt.get("relative_volume_change")
+            cfg = r.get("config")
+            variant = (", ".join(f"{k} {_f(v)}" for k, v in cfg.items()) if cfg else
+                       "defaults" if m != "ours" else _f(r.get("backend")))
+            if r.get("variants") and len(r["variants"]) > 1:
+                variant += f" (best of {len(r['variants'])})"
+            cells = [m, variant, _f(r["landmark_error_diag100"]["max"]), _f(dh.get("mean")),
+                     _f(dh.get("p99")), _f(dh.get("max")), _f(mt.get("self_intersections")),
+                     _f((mt.get("flipped_or_collapsed") or {}).get("count")),
+                     "-" if vol is None else f"{vol * 100:+.1f}%",
+                     _f(r.get("rms_to_ground_truth_percent_diag")), _f(r.get("iterations")),
+                     _f(r.get("total_seconds")), "-" if m == "ours" else _f(ratio.get(m)),
+                     _f(r.get("peak_memory_mb"), ".0f")]
+            lines.append("| " + " | ".join(cells) + " |")
+        notes = sorted({v["notes"] for _, r in _methods(d) for v in r.get("variants") or []
+                        if v.get("notes")})
+        lines += [""] + [f"- note: {n}" for n in notes] if notes else []
+    return lines
 
 
 def write_summary(results_dir=None):
