@@ -23,7 +23,9 @@ def _f(v, spec=".3g"):
         return "-"
     if isinstance(v, bool):
         return "yes" if v else "no"
-    if isinstance(v, (int, float)):
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
         return format(v, spec)
     return str(v)
 
