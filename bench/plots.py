@@ -59,8 +59,7 @@ def plot_case(data, path):
     ax.set_xscale("log")
     ax.set_xlabel("|change of mean curvature| per interior vertex (mesh scaled to unit diagonal)")
     ax.set_ylabel("fraction of vertices")
-    ax.set_title(f"{data['case']}: dH per method (dashed: p99; dotted/dash-dot: mean/max "
-                 "where no histogram)", fontsize=9)
+    ax.set_title(f"{data['case']}: change of mean curvature per method (dashed: p99)", fontsize=10)
     ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
