@@ -136,6 +136,16 @@ def _off_lines(lines):
             yield lineno, parts
 
 
+def _off_records(it, count, what, path):
+    """The next ``count`` lines of ``it`` (vertex or face records); MeshError if the file ends
+    before."""
+    for done in range(count):
+        try:
+            yield next(it)
+        except StopIteration:
+            raise MeshError(f"{path}: OFF file ends after {done} of {count} {what}") from None
+
+
 def _parse_off(lines, path):
     it = _off_lines(lines)
     try:
@@ -164,13 +174,7 @@ def _parse_off(lines, path):
         raise MeshError(f"{path}:{lineno}: bad OFF counts line {' '.join(counts)!r}") from None
 
     coords = []
-    for _ in range(n_v):
-        try:
-            lineno, parts = next(it)
-        except StopIteration:
-            raise MeshError(
-                f"{path}: OFF file ends after {len(coords)} of {n_v} vertices"
-            ) from None
+    for lineno, parts in _off_records(it, n_v, "vertices", path):
         try:
             if len(parts) < 3:
                 raise ValueError
@@ -181,13 +185,7 @@ def _parse_off(lines, path):
             ) from None
 
     polygons = []
-    for _ in range(n_f):
-        try:
-            lineno, parts = next(it)
-        except StopIteration:
-            raise MeshError(
-                f"{path}: OFF file ends after {len(polygons)} of {n_f} faces"
-            ) from None
+    for lineno, parts in _off_records(it, n_f, "faces", path):
         try:
             k = int(parts[0])
             if k < 0 or len(parts) < k + 1:
