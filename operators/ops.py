@@ -26,11 +26,18 @@ def _bind(empty, obj, vertex, rest, topo):
     lm.target, lm.vertex, lm.rest, lm.topology = obj, int(vertex), rest, topo
 
 
-def _nearest(verts, points):
-    """Index of the nearest vertex to each point."""
+def _bind_nearest(obj, empties, points, coll=None):
+    """Bind each Empty to the Basis vertex of ``obj`` nearest its point (object space), and
+    link it into ``coll`` unless it is there already."""
     from scipy.spatial import cKDTree
 
-    return cKDTree(verts).query(np.asarray(points, np.float64))[1]
+    verts = data.base_coords(obj.data)
+    nearest = cKDTree(verts).query(np.asarray(points, np.float64))[1]
+    topo = data.topology(obj.data)
+    for e, v in zip(empties, nearest):
+        _bind(e, obj, v, verts[v], topo)
+        if coll is not None and e.name not in coll.objects:
+            coll.objects.link(e)
 
 
 def _leave_edit_mode(context, obj):
@@ -112,15 +119,8 @@ class PLASTIC_DEFORM_OT_bind_landmarks(bpy.types.Operator):
         if not empties:
             self.report({'ERROR'}, "Select the Empties to bind, then the mesh last (active).")
             return {'CANCELLED'}
-        verts = data.base_coords(obj.data)
         local = data.to_object(obj, np.array([e.matrix_world.translation for e in empties]))
-        nearest = _nearest(verts, local)
-        topo = data.topology(obj.data)
-        coll = _landmark_collection(obj, context.scene)
-        for e, v in zip(empties, nearest):
-            _bind(e, obj, v, verts[v], topo)
-            if e.name not in coll.objects:
-                coll.objects.link(e)
+        _bind_nearest(obj, empties, local, _landmark_collection(obj, context.scene))
         self.report({'INFO'}, f"Bound {len(empties)} Empties to '{obj.name}'.")
         return {'FINISHED'}
 
@@ -143,11 +143,7 @@ class PLASTIC_DEFORM_OT_rebind_landmarks(bpy.types.Operator):
         if not empties:
             self.report({'ERROR'}, f"'{obj.name}' has no landmarks.")
             return {'CANCELLED'}
-        verts = data.base_coords(obj.data)
-        nearest = _nearest(verts, np.array([e.plastic_landmark.rest for e in empties]))
-        topo = data.topology(obj.data)
-        for e, v in zip(empties, nearest):
-            _bind(e, obj, v, verts[v], topo)
+        _bind_nearest(obj, empties, [e.plastic_landmark.rest for e in empties])
         self.report({'INFO'}, f"Rebound {len(empties)} landmarks of '{obj.name}'.")
         return {'FINISHED'}
 
