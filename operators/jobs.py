@@ -23,6 +23,38 @@ from . import data, props
 
 _jobs = {}  # object session_uid -> running Job
 last = {}  # object session_uid -> (level, message) of the last finished job, for the panel
+CANCEL_GRACE = 0.25  # seconds a cancelled child may take to stop by itself (keeping its caches)
+
+
+class _Children:
+    """The idle solver process of the most recently solved object: it holds that mesh's
+    set-up and factors (``solver.reuse``), so its next solve (live, baking, re-solve) is faster.
+    Taken and kept by worker threads, hence the lock."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._idle = {}  # object session_uid -> worker.Child
+
+    def take(self, uid):
+        with self._lock:
+            child = self._idle.pop(uid, None)
+        return child if child is not None and child.alive else worker.Child()
+
+    def keep(self, uid, child):
+        with self._lock:
+            old, self._idle = self._idle, {uid: child}
+        for other in old.values():
+            if other is not child:
+                other.close()
+
+    def close(self):
+        with self._lock:
+            old, self._idle = self._idle, {}
+        for child in old.values():
+            child.close()
+
+
+_children = _Children()
 
 
 class _KeySnapshot:
@@ -76,7 +108,8 @@ class Job:
         self.queue = queue.Queue()
         self.cancel = _Cancel()
         self.in_process = use_process()  # else the solver runs in the worker thread itself
-        self.child = None  # the solver.worker.Child while it runs
+        self.child = None  # the solver.worker.Child solving this job
+        self._killer = None  # kills the child if it does not stop in time after a cancel
         self.history = []  # iteration dicts, in order, with "elapsed" added
         self.state = "running"  # then "finished", "cancelled", "refused" or "failed"
         self.level, self.message = 'INFO', ""
@@ -107,21 +140,31 @@ class Job:
                         vertices if self.preview else None))
 
     def _relay(self):
-        """Start the child process and pass its messages on; cancel kills it."""
-        self.child = child = worker.Child(dict(solve_arguments(self.problem), preview=self.preview))
-        self.cancel.on_set = child.kill
+        """Hand the problem to this object's solver process and pass its messages on. Cancel
+        asks the child to stop and kills it if it has not within ``CANCEL_GRACE`` seconds."""
+        self.child = child = _children.take(self.problem.uid)
+        self.cancel.on_set = self._stop_child
         if self.cancel.is_set():
-            child.kill()
-        for kind, payload, *rest in child.messages():
+            self._stop_child()
+        for kind, payload, *rest in child.solve(dict(solve_arguments(self.problem), preview=self.preview)):
             if kind == "iteration":
                 self.queue.put(("iteration", dict(payload, elapsed=self.elapsed()), rest[0]))
             else:
+                if self._killer is not None:
+                    self._killer.cancel()
+                _children.keep(self.problem.uid, child)
                 self.queue.put((kind, payload))
                 return
         if self.cancel.is_set():
             self.queue.put(("done", None))  # killed: no result, nothing to write
         else:
             raise RuntimeError(f"The solver process ended unexpectedly (exit code {child.exit_code}).")
+
+    def _stop_child(self):
+        self.child.cancel()
+        self._killer = threading.Timer(CANCEL_GRACE, self.child.kill)
+        self._killer.daemon = True
+        self._killer.start()
 
     def pump(self):
         """Apply what the worker sent so far (main thread only). Returns True once done."""
@@ -281,6 +324,7 @@ def stop_all(why="stopped"):
 @bpy.app.handlers.persistent
 def _on_load_pre(*_args):
     stop_all("stopped: another file is loading")  # its objects are about to disappear
+    _children.close()
 
 
 @bpy.app.handlers.persistent
@@ -301,4 +345,5 @@ def unregister():
         if fn in getattr(bpy.app.handlers, name):
             getattr(bpy.app.handlers, name).remove(fn)
     stop_all("stopped: the add-on was disabled")
+    _children.close()
     last.clear()

@@ -3,6 +3,7 @@
 import dataclasses
 import threading
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -13,6 +14,7 @@ from .errors import SolverError
 from .gauss_newton import GaussNewton, Timings
 from .mesh import check_geometry, check_landmarks
 from .plasticity import identity_plasticity
+from .reuse import Reuse, fingerprint
 from .shell import Dofs, Shell
 
 
@@ -130,7 +132,8 @@ class Problem:
     """One solve's fixed data on the normalized mesh: DoFs with anchors and gauges, the shell,
     landmark selection and weights, and the rigid DoFs of components the anchors do not pin."""
 
-    def __init__(self, X, topology, landmarks, targets, weights, fixed, settings, scale, messages):
+    def __init__(self, X, topology, landmarks, targets, weights, fixed, settings, scale, messages,
+                 reuse):
         n = len(X)
         self.X, self.landmarks, self.targets, self.messages = X, landmarks, targets, messages
         self.face_component = topology.face_component
@@ -168,7 +171,6 @@ class Problem:
         for g in self.rigid:
             self.stationary[g.vertices] = False
         self.stationary[fixed] = True        # rigid motions left free by anchors keep them in place
-        self.dofs = Dofs(n, fixed_mask, frames)
         edges = topology.edges
         mean_edge = float(np.linalg.norm(X[edges[:, 0]] - X[edges[:, 1]], axis=1).mean())
         floor = settings.thickness_floor * mean_edge
@@ -177,7 +179,17 @@ class Problem:
         if self.thickness > settings.thickness:
             messages.append(f"shell thickness raised to {self.thickness:.4g} of the size "
                             f"({settings.thickness_floor} mean edge lengths) for this coarse mesh")
-        self.shell = Shell(X, topology, self.dofs, self.thickness_start, settings.poisson)
+        gauges = sorted(frames)
+        self.shell_key = fingerprint(X, topology.faces, topology.opposite, fixed_mask,
+                                     np.array(gauges, int), np.array([frames[v] for v in gauges]),
+                                     settings.poisson)
+
+        def build():
+            dofs = Dofs(n, fixed_mask, frames)
+            return dofs, Shell(X, topology, dofs, self.thickness_start, settings.poisson)
+
+        self.dofs, self.shell = reuse.get("shell", self.shell_key, build)
+        self.shell.set_thickness(self.thickness_start)  # a kept shell ended its solve thinner
         self.C = self.dofs.x_to_free_rows(landmarks)
         self.weights = weights / weights.sum()
         self.sqrt_w = np.sqrt(settings.landmark_weight * self.weights)
@@ -206,14 +218,18 @@ class Setup:
     messages: list
 
 
-def prepare(vertices, triangles, landmarks, targets, fixed=(), settings=None, weights=None):
-    """Validate input and build the normalized problem (raises SolverError on bad input)."""
+def prepare(vertices, triangles, landmarks, targets, fixed=(), settings=None, weights=None,
+            reuse=None):
+    """Validate input and build the normalized problem (raises SolverError on bad input).
+    ``reuse``: a :class:`~.reuse.Reuse` holding pieces of earlier solves on the same mesh."""
     settings = settings or Settings()
+    reuse = reuse if reuse is not None else Reuse()
     backend = get_backend(settings.backend)
     vertices = np.asarray(vertices, dtype=np.float64)
     triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
     check_geometry(vertices, triangles)
-    topology = backend.topology(triangles, len(vertices))
+    topology = reuse.get("topology", fingerprint(triangles, len(vertices), backend.name),
+                         lambda: backend.topology(triangles, len(vertices)))
     landmarks, targets, fixed, weights = check_landmarks(
         len(vertices), landmarks, targets, fixed, weights, referenced=topology.referenced)
     messages = []
@@ -225,25 +241,29 @@ def prepare(vertices, triangles, landmarks, targets, fixed=(), settings=None, we
     X = (vertices - center) / scale
     X[~topology.referenced] = 0.0
     problem = Problem(X, topology, landmarks, (targets - center) / scale, weights, fixed, settings,
-                      scale, messages)
-    gn = GaussNewton(problem, settings, backend, Timings())
+                      scale, messages, reuse)
+    gn = GaussNewton(problem, settings, backend, Timings(), reuse)
     return Setup(vertices, landmarks, targets, topology, center, scale, problem, gn, backend, messages)
 
 
 def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, *,
-          progress=None, cancel=None, warm_start=None, weights=None):
+          progress=None, cancel=None, warm_start=None, weights=None, reuse=None):
     """Deform a triangle mesh so landmark vertices reach their targets (Wen, Wang, Barbič).
 
     vertices (n, 3), triangles (m, 3) consistently oriented; landmarks (k,) vertex indices with
     targets (k, 3); fixed: anchor vertices held at their rest positions; weights (k,) per-landmark.
     progress(iteration, vertices) is called once per Gauss-Newton iteration (index 0 = start);
     cancel is a threading.Event or a callable returning True to stop (the best iterate so far is
-    returned with ``cancelled=True``); warm_start is a :class:`PlasticState` on the same triangles.
+    returned with ``cancelled=True``); warm_start is a :class:`PlasticState` on the same triangles;
+    reuse is a :class:`~.reuse.Reuse` shared by successive solves on one mesh (the result is the
+    same, the set-up and regularizer factors are not rebuilt).
     Raises :class:`SolverError` (MeshError, LandmarkError) on bad input.
     """
     start = time.perf_counter()
     settings = settings or Settings()
-    setup = prepare(vertices, triangles, landmarks, targets, fixed, settings, weights)
+    reuse = reuse if reuse is not None else Reuse()
+    kept = Counter(reuse.hits)
+    setup = prepare(vertices, triangles, landmarks, targets, fixed, settings, weights, reuse)
     gn, topology = setup.gn, setup.topology
     vertices, landmarks, targets = setup.vertices, setup.landmarks, setup.targets
     center, scale, m = setup.center, setup.scale, len(topology.faces)
@@ -280,6 +300,8 @@ def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, *,
         p = state.p
     err = np.linalg.norm(out[landmarks] - targets, axis=1).max() * 100.0 / scale
     plastic = PlasticState.from_array(p, gn.alpha, setup.problem.shell.thickness, out.copy())
+    for name, n in (reuse.hits - kept).items():
+        timings.count("reused_" + name, n)
     return SolveResult(out, plastic, history, converged, cancelled, reason,
                        setup.messages, float(err), time.perf_counter() - start, setup.backend.name,
                        settings, dict(timings))

@@ -133,25 +133,31 @@ def _pcg(H, b, precond, tol, max_iters, cancel):
 class GaussNewton:
     """The outer Levenberg–Marquardt / Gauss-Newton loop over (p, rigid motions)."""
 
-    def __init__(self, problem, settings, backend, timings):
+    def __init__(self, problem, settings, backend, timings, reuse):
         self.pb, self.settings, self.backend, self.timings = problem, settings, backend, timings
         rest = problem.shell.rest
-        self.L = plastic_laplacian(rest, problem.X)
-        self.D = bias_weights(rest)
         self.p0 = identity_plasticity(len(rest.faces)).ravel()
-        self._precond = {}
-        self.LtL = (self.L.T @ self.L).tocsr()
-        # LM damping metric: the smoothness norm (+ a little of the L2 norm for the modes L does
-        # not see), so damped steps stay smooth whatever the current α; uniform growth is cheap.
-        self.M = (self.LtL + settings.damping_l2 * sp.diags(self.D)).tocsr()
+        self._reuse, self._metric_key = reuse, (problem.shell_key, settings.damping_l2)
+        self.L, self.D, self.LtL, self.M = reuse.get("metric", self._metric_key, self._metric)
         self.set_alpha(settings.alpha)
         self.eq = Equilibrium(problem.shell, backend, timings, max_iters=settings.max_newton)
+
+    def _metric(self):
+        """Plastic Laplacian L, bias weights D, LᵀL and the damping metric M."""
+        rest = self.pb.shell.rest
+        L, D = plastic_laplacian(rest, self.pb.X), bias_weights(rest)
+        LtL = (L.T @ L).tocsr()
+        # LM damping metric: the smoothness norm (+ a little of the L2 norm for the modes L does
+        # not see), so damped steps stay smooth whatever the current α; uniform growth is cheap.
+        return L, D, LtL, (LtL + self.settings.damping_l2 * sp.diags(D)).tocsr()
 
     def set_alpha(self, alpha):
         """Smoothness weight in use; lowered during the solve while landmarks are not reached."""
         self.alpha = alpha
         self.A = (alpha * self.LtL + self.settings.beta * sp.diags(self.D)).tocsr()
-        self._precond.clear()
+        # Factors of A + μ M per μ decade, kept for the next solve at the same α.
+        self._precond = self._reuse.get(
+            "regularizer", (self._metric_key, self.backend.name, alpha, self.settings.beta), dict)
 
     # -- residual ------------------------------------------------------------------------------
 

@@ -1,21 +1,24 @@
-"""One :func:`solve` in a child Python process, streaming its progress back to the parent.
+"""Solves in a child Python process that streams progress back and stays for the next solve.
 
 Why a process: scipy's SuperLU preordering, numpy's sorts and libigl's factorizations hold the
 GIL for up to seconds on a 20k-triangle mesh, and any thread of the parent (Blender's UI) waits
-that long. In a child they only hold the child's GIL, and cancelling is killing the child.
+that long. In a child they only hold the child's GIL. The child keeps a :class:`~.reuse.Reuse`,
+so the next solve on the same mesh (live mode, baking) skips the set-up and reuses factors.
 
-Protocol (pickle frames): the parent writes one request dict (``solve`` keyword arguments plus
-``preview``) to the child's stdin and keeps stdin open; the child answers on its original stdout
-with ``("iteration", Iteration.as_dict(), vertices or None)`` per Gauss-Newton iteration, then
-``("done", SolveResult)`` or ``("error", exception)``. The child loads this package under the
-parent's module name (e.g. ``bl_ext.user_default.plastic_deform.solver``, with empty stand-ins
-for its parents, whose ``__init__`` would import bpy), so pickled results and errors are the
-parent's own classes. It exits when
-its stdin closes (the parent is gone).
+Protocol (pickle frames). Parent to child on stdin: ``("solve", id, request)`` with the keyword
+arguments of :func:`solve` (no ``progress``/``cancel``/``reuse``) plus ``preview``, and
+``("cancel", id)``. Child to parent on its original stdout, per solve: ``("iteration",
+Iteration.as_dict(), vertices or None)`` per Gauss-Newton iteration, then ``("done", SolveResult)``
+or ``("error", exception)``. The child loads this package under the parent's module name (e.g.
+``bl_ext.user_default.plastic_deform.solver``, with empty stand-ins for its parents, whose
+``__init__`` would import bpy), so pickled results and errors are the parent's own classes. It
+exits when its stdin closes (the parent is gone or done with it).
 """
 
+import itertools
 import os
 import pickle
+import queue
 import subprocess
 import sys
 import threading
@@ -34,76 +37,121 @@ importlib.import_module(name + ".worker").main()
 
 
 class Child:
-    """A solve running in a child process: iterate :meth:`messages`, :meth:`kill` to cancel.
+    """A solver process. :meth:`solve` streams one solve's messages; :meth:`cancel` asks the
+    running solve to stop (it then ends with a cancelled result, the child stays usable);
+    :meth:`kill` ends the child at once. One solve at a time. The child sees the parent's
+    ``sys.path`` (Blender adds the extension's wheels there at run time)."""
 
-    ``request``: keyword arguments of :func:`solve` (no ``progress``/``cancel``) and ``preview``
-    (send each iterate's vertices). The child sees the parent's ``sys.path`` (Blender adds the
-    extension's wheels there at run time)."""
-
-    def __init__(self, request, python=None):
+    def __init__(self, python=None):
         package = __name__.rpartition(".")[0]
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
         self.proc = subprocess.Popen(
             [python or sys.executable, "-c", _BOOT, os.path.dirname(os.path.abspath(__file__)), package],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
-        pickle.dump(request, self.proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
-        self.proc.stdin.flush()
+        self._ids = itertools.count()
+        self._current = None
+        self._lock = threading.Lock()  # solve() and cancel() may write from different threads
+        self.exit_code = None
 
-    def messages(self):
-        """Yield the child's messages until it ends; a killed or crashed child just ends
-        (``exit_code`` then tells which)."""
+    @property
+    def alive(self):
+        return self.proc.poll() is None
+
+    def _send(self, *frame):
+        with self._lock:
+            pickle.dump(frame, self.proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+            self.proc.stdin.flush()
+
+    def solve(self, request):
+        """Start a solve and yield its messages up to the final one; a killed or crashed child
+        just ends them (``alive`` is then False)."""
+        self._current = next(self._ids)
+        try:
+            self._send("solve", self._current, request)
+        except OSError:
+            self.close()
+            return
         while True:
             try:
                 message = pickle.load(self.proc.stdout)
             except (EOFError, OSError, pickle.UnpicklingError):
-                break
+                self.close()
+                return
             yield message
             if message[0] != "iteration":
-                break
-        self.close()
+                self._current = None
+                return
+
+    def cancel(self):
+        """Ask the running solve to stop at its next check (thread-safe)."""
+        current = self._current
+        if current is not None and self.alive:
+            try:
+                self._send("cancel", current)
+            except OSError:
+                pass
 
     def kill(self):
-        """Stop the child now (thread-safe; a finished child is left alone)."""
-        if self.proc.poll() is None:
+        """Stop the child now (thread-safe)."""
+        if self.alive:
             self.proc.kill()
 
     def close(self):
+        """Let the child exit (it ends on stdin EOF) and reap it."""
         for stream in (self.proc.stdin, self.proc.stdout):
             try:
                 stream.close()
             except OSError:
                 pass
-        self.exit_code = self.proc.wait()
+        try:
+            self.exit_code = self.proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.exit_code = self.proc.wait()
 
 
 def main():
-    """The child's side (run by ``_BOOT``)."""
+    """The child's side (run by ``_BOOT``): solve requests one after the other."""
     from .api import solve
+    from .reuse import Reuse
 
     out = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)  # stray prints (ours or C libraries') must not corrupt the message stream
-    request = pickle.load(sys.stdin.buffer)  # the parent writes nothing after it
-    preview = request.pop("preview", False)
-    threading.Thread(target=_exit_on_eof, daemon=True).start()
+    requests, cancels = queue.Queue(), {}
+    threading.Thread(target=_read, args=(requests, cancels), daemon=True).start()
+    reuse = Reuse()
 
     def send(*message):
         pickle.dump(message, out, protocol=pickle.HIGHEST_PROTOCOL)
         out.flush()
 
-    def progress(iteration, vertices):
-        send("iteration", iteration.as_dict(), vertices if preview else None)
+    while True:
+        ident, request = requests.get()
+        preview = request.pop("preview", False)
 
-    try:
-        send("done", solve(progress=progress, **request))
-    except Exception as err:  # handed to the parent, which reports it
+        def progress(iteration, vertices):
+            send("iteration", iteration.as_dict(), vertices if preview else None)
+
         try:
-            send("error", err)
-        except (pickle.PicklingError, TypeError, AttributeError):
-            send("error", RuntimeError(f"{type(err).__name__}: {err}"))
-    out.close()
+            send("done", solve(progress=progress, cancel=cancels[ident], reuse=reuse, **request))
+        except Exception as err:  # handed to the parent, which reports it
+            try:
+                send("error", err)
+            except (pickle.PicklingError, TypeError, AttributeError):
+                send("error", RuntimeError(f"{type(err).__name__}: {err}"))
+        del cancels[ident]
 
 
-def _exit_on_eof():
-    while os.read(0, 4096):  # unbuffered: a buffered reader's lock would block shutdown
-        pass
-    os._exit(1)  # the parent closed our stdin or died: nobody wants the result
+def _read(requests, cancels):
+    """Read the parent's frames; exit when it closes our stdin (nobody wants results then)."""
+    stdin = os.fdopen(os.dup(0), "rb")  # our own reader: sys.stdin's lock would block shutdown
+    while True:
+        try:
+            kind, ident, *rest = pickle.load(stdin)
+        except (EOFError, OSError, pickle.UnpicklingError):
+            os._exit(0)
+        if kind == "solve":
+            cancels[ident] = threading.Event()
+            requests.put((ident, rest[0]))
+        elif ident in cancels:
+            cancels[ident].set()

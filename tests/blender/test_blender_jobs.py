@@ -96,15 +96,44 @@ def _solving(subdivisions=4, obj=None):
     return obj, job
 
 
-def test_cancel_real_solver_kills_the_child_at_once():
-    obj, job = _solving(subdivisions=5)  # 10k triangles: one iteration takes seconds
+def test_cancel_stops_the_child_solve_and_keeps_the_child(monkeypatch):
+    monkeypatch.setattr(jobs, "CANCEL_GRACE", 30.0)  # time enough to stop by itself
+    obj, job = _solving(subdivisions=3)
+    child = job.child
+    job.cancel.set()
+    _wait(job)
+    assert job.state == "cancelled" and "unchanged" in job.message
+    assert obj.data.shape_keys is None and child.alive  # previews taken back; caches kept
+    obj.plastic_deform.max_iters = 2
+    again = _wait(jobs.start(obj))
+    assert again.state == "finished" and again.child is child
+    assert again.result.timings["reused_shell_count"] == 1  # the set-up of the cancelled solve
+
+
+def test_cancel_kills_a_child_that_does_not_stop_in_time(monkeypatch):
+    monkeypatch.setattr(jobs, "CANCEL_GRACE", 0.0)
+    obj, job = _solving(subdivisions=5)  # 10k triangles: a Newton step takes a second
     t = time.perf_counter()
     job.cancel.set()
     _wait(job)
     assert time.perf_counter() - t < 0.5
     assert job.state == "cancelled" and "unchanged" in job.message
-    assert job.child.proc.poll() is not None
-    assert obj.data.shape_keys is None  # the previews were taken back
+    assert not job.child.alive and obj.data.shape_keys is None
+
+
+def test_next_solve_of_the_object_reuses_its_child():
+    obj = u.make_sphere()
+    _ready(obj, max_iters=2)
+    first = _wait(jobs.start(obj))
+    data.landmark_empties(obj)[0].location.x += 0.05
+    second = _wait(jobs.start(obj))
+    assert first.state == second.state == "finished" and second.child is first.child
+    assert "reused_shell_count" not in first.result.timings
+    assert second.result.timings["reused_shell_count"] == 1
+    other = u.make_sphere(name="Other", location=(3, 0, 0))
+    _ready(other, max_iters=2)
+    third = _wait(jobs.start(other))
+    assert third.child is not first.child and not first.child.alive  # one idle child at most
 
 
 @pytest.mark.parametrize("how", ["file load", "unregister"])
@@ -116,7 +145,7 @@ def test_child_is_stopped_with_the_file_or_the_add_on(how):
         plastic_deform.unregister()
         plastic_deform.register()
     assert job.state == "cancelled" and not job.thread.is_alive()
-    assert job.child.proc.poll() is not None and not jobs._jobs
+    assert not job.child.alive and not jobs._jobs
 
 
 @pytest.mark.parametrize("step", ["undo", "redo"])
@@ -131,8 +160,7 @@ def test_undo_or_redo_during_a_solve_cancels_it(step):
         bpy.ops.ed.undo()
     _obj, job = _solving(obj=bpy.data.objects["Ball"])
     getattr(bpy.ops.ed, step)()
-    assert job.state == "cancelled" and "cancelled by undo" in job.message
-    assert job.child.proc.poll() is not None and not jobs._jobs
+    assert job.state == "cancelled" and "cancelled by undo" in job.message and not jobs._jobs
     assert bpy.data.objects["Ball"].data.shape_keys is None  # the previews were taken back
 
 

@@ -1,5 +1,6 @@
 """solver.worker: a solve in a child process streams the same iterations and result as in this
-process, hands errors back as the solver's own classes, and dies with its parent's pipe."""
+process, hands errors back as the solver's own classes, cancels on request, keeps what the next
+solve on the same mesh can reuse, and dies with its parent's pipe."""
 
 import time
 
@@ -7,24 +8,32 @@ import numpy as np
 import pytest
 
 from plastic_deform.solver import LandmarkError, Settings, SolveResult, solve
+from plastic_deform.solver.reuse import Reuse
 from plastic_deform.solver.worker import Child
 
 from solver_meshes import icosphere
 
 
-def _problem(max_iters=4):
+def _problem(max_iters=4, lift=1.3):
     X, F = icosphere(2)
     return dict(vertices=X, triangles=F, landmarks=np.array([0, 40]),
-                targets=np.array([X[0] * 1.3, X[40]]), settings=Settings(max_iters=max_iters))
+                targets=np.array([X[0] * lift, X[40]]), settings=Settings(max_iters=max_iters))
 
 
-def test_child_streams_the_in_process_solve():
+@pytest.fixture
+def child():
+    c = Child()
+    yield c
+    c.kill()
+    c.close()
+
+
+def test_child_streams_the_in_process_solve(child):
     request = _problem()
     here = []
     expected = solve(progress=lambda it, v: here.append((it.as_dict(), v)), **request)
-    messages = list(Child(dict(request, preview=True)).messages())
-    kinds = [m[0] for m in messages]
-    assert kinds == ["iteration"] * len(here) + ["done"]
+    messages = list(child.solve(dict(request, preview=True)))
+    assert [m[0] for m in messages] == ["iteration"] * len(here) + ["done"]
     for (_, it, v), (it_here, v_here) in zip(messages, here):
         assert it["index"] == it_here["index"]
         assert it["objective"] == pytest.approx(it_here["objective"], rel=1e-9)
@@ -35,31 +44,58 @@ def test_child_streams_the_in_process_solve():
     np.testing.assert_allclose(result.plastic.as_array(), expected.plastic.as_array(), atol=1e-12)
 
 
-def test_without_preview_no_vertices_are_sent():
-    messages = list(Child(dict(_problem(max_iters=1), preview=False)).messages())
+def test_next_solve_reuses_the_set_up_and_gives_the_same_answer(child):
+    first = list(child.solve(_problem(max_iters=1)))[-1][1]
+    request = _problem(lift=1.35)
+    second = list(child.solve(request))[-1][1]
+    assert "reused_shell_count" not in first.timings
+    assert second.timings["reused_topology_count"] == second.timings["reused_shell_count"] == 1
+    np.testing.assert_allclose(second.vertices, solve(**request).vertices, atol=1e-12)
+
+
+def test_reuse_in_this_process_is_exact():
+    reuse, request = Reuse(), _problem()
+    solve(reuse=reuse, **_problem(lift=1.2))
+    again = solve(reuse=reuse, **request)
+    assert reuse.hits["shell"] == 1 and reuse.hits["metric"] == 1
+    np.testing.assert_array_equal(again.vertices, solve(**request).vertices)
+    moved = dict(request, vertices=request["vertices"] * 1.01)  # another rest shape: rebuilt
+    solve(reuse=reuse, **moved)
+    assert reuse.builds["shell"] == 2 and reuse.hits["topology"] == 2
+
+
+def test_without_preview_no_vertices_are_sent(child):
+    messages = list(child.solve(dict(_problem(max_iters=1), preview=False)))
     assert all(m[2] is None for m in messages if m[0] == "iteration")
 
 
-def test_bad_input_comes_back_as_the_solver_error_with_its_elements():
+def test_bad_input_comes_back_as_the_solver_error_with_its_elements(child):
     request = _problem()
     request["targets"] = np.array([[np.nan, 0.0, 0.0], [0.0, 0.0, 1.0]])
-    ((kind, err),) = list(Child(request).messages())
+    ((kind, err),) = list(child.solve(request))
     assert kind == "error" and isinstance(err, LandmarkError)
-    assert "landmarks" in err.elements and list(err.elements["landmarks"]) == [0]
+    assert list(err.elements["landmarks"]) == [0]
+    assert list(child.solve(_problem(max_iters=1)))[-1][0] == "done"  # still serving
 
 
-def test_kill_ends_the_messages_at_once():
-    child = Child(dict(_problem(max_iters=50), preview=False))
-    messages = child.messages()
+def test_cancel_ends_the_solve_with_a_cancelled_result(child):
+    messages = child.solve(dict(_problem(max_iters=50, lift=2.0), preview=False))
+    assert next(messages)[0] == "iteration"
+    child.cancel()
+    kind, result = list(messages)[-1][:2]
+    assert kind == "done" and result.cancelled and child.alive
+
+
+def test_kill_ends_the_messages_at_once(child):
+    messages = child.solve(dict(_problem(max_iters=50, lift=2.0), preview=False))
     assert next(messages)[0] == "iteration"
     t = time.perf_counter()
     child.kill()
     assert all(m[0] == "iteration" for m in messages)  # what was sent before, then the end
-    assert time.perf_counter() - t < 1.0 and child.exit_code != 0
+    assert time.perf_counter() - t < 1.0 and not child.alive and child.exit_code != 0
 
 
-def test_child_exits_when_its_parent_closes_the_pipe():
-    child = Child(dict(_problem(max_iters=50), preview=False))
-    assert next(child.messages())[0] == "iteration"
+def test_child_exits_when_its_parent_closes_the_pipe(child):
+    assert list(child.solve(_problem(max_iters=1)))[-1][0] == "done"
     child.proc.stdin.close()  # what the parent's death does
-    assert child.proc.wait(timeout=5) == 1
+    assert child.proc.wait(timeout=5) == 0
