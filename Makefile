@@ -55,11 +55,11 @@ extension: $(VENV)/.requirements
 	$(VENV)/bin/python tools/build_extension.py --out dist
 
 # Solver paths (solver/backend.py): auto = libigl topology + SuperLU; igl = libigl throughout;
-# python = numpy + scipy only. Every solver test runs on all three (the long paper cases on auto
-# with numpy 1.26 and on python with numpy 2).
+# python = numpy + scipy only. Every solver test runs on both product paths, igl (numpy 1.26) and
+# python (numpy 2), the long paper cases included; everything but the paper cases also on auto.
 test-np1: $(VENV)/.requirements
-	$(VENV)/bin/python -m pytest -q tests
-	PLASTIC_DEFORM_BACKEND=igl $(VENV)/bin/python -m pytest -q tests/solver --ignore=tests/solver/test_paper_cases.py
+	$(VENV)/bin/python -m pytest -q tests --ignore=tests/solver/test_paper_cases.py
+	PLASTIC_DEFORM_BACKEND=igl $(VENV)/bin/python -m pytest -q tests/solver
 
 test-np2: $(VENV_NP2)/.requirements
 	PLASTIC_DEFORM_BACKEND=python $(VENV_NP2)/bin/python -m pytest -q tests/solver
