@@ -3,8 +3,8 @@
     .venv/bin/python tools/demo.py [--out DIR] [--samples N] [--no-render]        # bpy module (make demo)
     blender -b --factory-startup --python tools/demo.py -- [--out DIR] ...        # a real Blender 4.2+
 
-Steps, all through the add-on's own operators: import ``tools/demo/bunny.off`` (a small OFF
-reader, numpy -> ``mesh.from_pydata``), register the add-on from this checkout, Edit Mode, select
+Steps, all through the add-on's own operators: import ``tools/demo/bunny.off`` (the solver's
+``read_mesh`` -> ``mesh.from_pydata``), register the add-on from this checkout, Edit Mode, select
 the ear tips and the foot anchor with bmesh, ``plastic_deform.add_landmarks()``, set the anchor
 flag on the foot's landmark, move the ear Empties to their targets (from
 ``tools/demo/bunny_grow.json``; the second ear's target is the same 1.5x growth about the anchor),
@@ -75,25 +75,6 @@ def import_addon():
                          "<repo>/.venv/lib/python3.11/site-packages (run `make .venv/.requirements` "
                          "first), or install the extension zip, which bundles scipy.")
     return plastic_deform
-
-
-def read_off(path):
-    """(vertices (n, 3) float, faces: list of index lists) of an OFF file (comments allowed)."""
-    with open(path, encoding="utf-8") as f:
-        tokens = [t for line in f for t in line.split("#", 1)[0].split()]
-    if not tokens or not tokens[0].endswith("OFF"):
-        raise ValueError(f"{path}: not an OFF file")
-    pos = 1
-    nv, nf = int(tokens[pos]), int(tokens[pos + 1])
-    pos += 3
-    verts = np.array(tokens[pos:pos + 3 * nv], dtype=np.float64).reshape(nv, 3)
-    pos += 3 * nv
-    faces = []
-    for _ in range(nf):
-        k = int(tokens[pos])
-        faces.append([int(t) for t in tokens[pos + 1:pos + 1 + k]])
-        pos += 1 + k
-    return verts, faces
 
 
 def new_object(name, verts, faces):
@@ -288,7 +269,9 @@ def main():
     bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene
 
-    verts, faces = read_off(MESH)
+    from plastic_deform.solver.mesh import read_mesh
+    verts, polygons = read_mesh(MESH)
+    faces = [p.tolist() for p in polygons]
     with open(LANDMARKS, encoding="utf-8") as f:
         spec = json.load(f)
     anchor = spec["fixed"][0]
