@@ -20,6 +20,17 @@ def grid(n=5, bump=0.2, jitter=0.0, seed=0):
     return X, np.array(F)
 
 
+def flat_grid(nx, ny):
+    """Flat (nx+1) x (ny+1) vertex grid of unit squares in z = 0, 2 nx ny consistently
+    oriented triangles."""
+    x, y = np.meshgrid(np.arange(nx + 1, dtype=float), np.arange(ny + 1, dtype=float), indexing="ij")
+    v = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+    i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+    a = (i * (ny + 1) + j).ravel()
+    b, c, d = a + ny + 1, a + ny + 2, a + 1
+    return v, np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+
+
 def icosphere(subdivisions=2):
     """Unit icosphere, outward oriented."""
     p = (1 + 5 ** 0.5) / 2

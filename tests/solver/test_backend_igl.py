@@ -13,6 +13,8 @@ from plastic_deform.solver.backend import (BACKEND_ENV, PythonBackend, SingularM
 from plastic_deform.solver.errors import MeshError
 from plastic_deform.solver.mesh import Topology, read_mesh, triangulate
 
+from solver_meshes import flat_grid
+
 REASON = igl_import_error()
 pytestmark = pytest.mark.skipif(REASON is not None, reason=str(REASON))
 
@@ -43,15 +45,6 @@ def igl_backend():
 # meshes
 
 
-def grid(nx, ny):
-    x, y = np.meshgrid(np.arange(nx + 1, dtype=float), np.arange(ny + 1, dtype=float), indexing="ij")
-    v = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
-    i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
-    a = (i * (ny + 1) + j).ravel()
-    b, c, d = a + ny + 1, a + ny + 2, a + 1
-    return v, np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
-
-
 def generated():
     from bench.cases import grid_plate, icosphere, open_tube
 
@@ -61,11 +54,11 @@ def generated():
     yield "plate9", V, F
     V, F = open_tube(rings=7, segments=10)
     yield "tube", V, F
-    V, F = grid(4, 3)
+    V, F = flat_grid(4, 3)
     yield "grid", V, F
     # two components, shuffled triangle order, unreferenced vertices in between
     V1, F1 = icosphere(1)
-    V2, F2 = grid(3, 3)
+    V2, F2 = flat_grid(3, 3)
     V = np.concatenate([V1, np.zeros((2, 3)), V2 + 5])
     F = np.concatenate([F1, F2 + len(V1) + 2])
     F = F[np.random.default_rng(1).permutation(len(F))]
@@ -80,7 +73,7 @@ def generated():
     tet = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]])
     yield "tetrahedron", np.random.default_rng(3).random((4, 3)), tet
     # large vertex indices in a wide int type, uint32 faces
-    V, F = grid(3, 2)
+    V, F = flat_grid(3, 2)
     yield "uint32", V, F.astype(np.uint32)
 
 

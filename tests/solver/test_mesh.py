@@ -17,19 +17,10 @@ from plastic_deform.solver.mesh import (
     write_off,
 )
 
+from solver_meshes import flat_grid
+
 # ---------------------------------------------------------------------------------------------
 # helpers
-
-
-def grid(nx, ny):
-    """Flat (nx+1) x (ny+1) vertex grid, 2 nx ny consistently oriented triangles."""
-    x, y = np.meshgrid(np.arange(nx + 1, dtype=float), np.arange(ny + 1, dtype=float), indexing="ij")
-    v = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
-    i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
-    a = (i * (ny + 1) + j).ravel()
-    b, c, d = a + ny + 1, a + ny + 2, a + 1
-    t = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
-    return v, t
 
 
 TET = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]])
@@ -125,7 +116,7 @@ def test_beetle_obj_nonmanifold_edges(shared_meshes):
 
 
 def test_large_mesh_is_fast():
-    v, t = grid(250, 200)  # 100k triangles
+    v, t = flat_grid(250, 200)  # 100k triangles
     rng = np.random.default_rng(0)
     t = t[rng.permutation(len(t))]
     start = time.perf_counter()
@@ -245,7 +236,7 @@ def test_off_to_obj_round_trip(shared_meshes, tmp_path):
 
 
 def test_write_accepts_triangle_array(tmp_path):
-    v, t = grid(2, 2)
+    v, t = flat_grid(2, 2)
     write_obj(tmp_path / "g.obj", v, t)
     v2, p2 = read_mesh(tmp_path / "g.obj")
     np.testing.assert_array_equal(np.array(p2), t)
@@ -325,7 +316,7 @@ def test_single_quad_split():
 
 
 def test_strip_with_boundary():
-    v, t = grid(5, 1)
+    v, t = flat_grid(5, 1)
     topo = Topology(t, len(v))
     assert_topology_invariants(topo)
     assert len(topo.boundary_edges) == 2 * (5 + 1)
@@ -335,7 +326,7 @@ def test_strip_with_boundary():
 
 
 def test_two_components_and_unreferenced_vertex():
-    v, t = grid(2, 2)  # 9 vertices
+    v, t = flat_grid(2, 2)  # 9 vertices
     t2 = TET + 10  # vertices 10..13; vertex 9 unreferenced
     tris = np.concatenate([t2[:2], t, t2[2:]])
     topo = Topology(tris, 14)
@@ -400,7 +391,7 @@ def test_random_holes_components_and_fans_match_brute_force():
     from scipy.sparse.csgraph import connected_components
 
     rng = np.random.default_rng(3)
-    v, t = grid(9, 8)
+    v, t = flat_grid(9, 8)
     for trial in range(4):
         keep = rng.random(len(t)) < 0.55  # many holes: bowties and several components
         tris = t[keep][rng.permutation(keep.sum())]
@@ -463,13 +454,13 @@ def test_empty_topology():
 
 
 def test_check_geometry_ok_and_scale_free():
-    v, t = grid(4, 3)
+    v, t = flat_grid(4, 3)
     for scale in (1e-9, 1.0, 1e9):
         assert check_geometry(v * scale, t) is None
 
 
 def test_check_geometry_nonfinite():
-    v, t = grid(2, 2)
+    v, t = flat_grid(2, 2)
     v = np.vstack([v, [np.nan, 0, 0]])  # unreferenced NaN vertex: allowed
     check_geometry(v, t)
     v[4, 1] = np.inf
@@ -480,7 +471,7 @@ def test_check_geometry_nonfinite():
 
 
 def test_check_geometry_degenerate():
-    v, t = grid(3, 3)
+    v, t = flat_grid(3, 3)
     v = v * 1e-3
     v = np.vstack([v, v[0], (v[0] + v[1]) / 2, v[0] + [0, 1e-3 * 1e-13, 0]])
     n = len(v) - 3
