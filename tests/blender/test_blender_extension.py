@@ -10,6 +10,7 @@ import textwrap
 import bpy
 import pytest
 
+from bl_scripts import ADD_TWO_LANDMARKS
 from bl_util import REPO
 
 SCRIPT = textwrap.dedent("""
@@ -25,14 +26,7 @@ SCRIPT = textwrap.dedent("""
     bpy.ops.preferences.addon_enable(module=name)  # FINISHED even on failure: check the prefs
     assert name in bpy.context.preferences.addons, "extension did not enable"
     bpy.ops.mesh.primitive_ico_sphere_add(subdivisions=3)
-    obj = bpy.context.object
-    bpy.ops.object.mode_set(mode="EDIT")
-    bm = bmesh.from_edit_mesh(obj.data)
-    for v in bm.verts:
-        v.select = v.index in (0, 1)
-    bmesh.update_edit_mesh(obj.data)
-    bpy.ops.plastic_deform.add_landmarks()
-    bpy.ops.object.mode_set(mode="OBJECT")
+""") + ADD_TWO_LANDMARKS + textwrap.dedent("""\
     empty = next(o for o in bpy.data.objects if o.plastic_landmark.vertex == 0)
     empty.location.z += 0.3
     obj.plastic_deform.max_iters = 3

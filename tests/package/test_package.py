@@ -21,6 +21,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / "tools"))
 import build_extension  # noqa: E402
+from bl_scripts import ADD_TWO_LANDMARKS  # noqa: E402  (tests/: on sys.path by tests/conftest.py)
 
 needs_bpy = pytest.mark.skipif(importlib.util.find_spec("bpy") is None,
                                reason="needs the bpy module (extension CLI, install target)")
@@ -128,14 +129,7 @@ INSTALL = textwrap.dedent("""
     assert name in bpy.context.preferences.addons, "the extension did not install and enable"
     api = importlib.import_module(name + ".operators.api")
     bpy.ops.mesh.primitive_ico_sphere_add(subdivisions=2)
-    obj = bpy.context.object
-    bpy.ops.object.mode_set(mode="EDIT")
-    bm = bmesh.from_edit_mesh(obj.data)
-    for v in bm.verts:
-        v.select = v.index in (0, 1)
-    bmesh.update_edit_mesh(obj.data)
-    assert bpy.ops.plastic_deform.add_landmarks() == {"FINISHED"}
-    bpy.ops.object.mode_set(mode="OBJECT")
+""") + ADD_TWO_LANDMARKS + textwrap.dedent("""\
     empties = {o.plastic_landmark.vertex: o for o in bpy.data.objects if o.type == "EMPTY"}
     empties[1].plastic_landmark.anchor = True
     empties[0].location.z += 0.3
