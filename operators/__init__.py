@@ -1,6 +1,6 @@
 """Blender side of Plastic Deform: data translation (``data``), background jobs (``jobs``),
-operators (``ops``, baking: ``bake``) and the pipeline API (``api``). The UI lives in ``ui/``
-and only draws."""
+operators (``ops``, baking: ``bake``, what their modal runs share: ``common``) and the pipeline
+API (``api``). The UI lives in ``ui/`` and only draws."""
 
 from . import bake, jobs, live, ops, props
 

@@ -19,6 +19,7 @@ import numpy as np
 from bpy.props import BoolProperty, IntProperty, StringProperty
 
 from . import data, jobs
+from .common import cancel_modal, leave_edit_mode, modal_tick, report_end, run_modal
 
 BAKED = "plastic_deform_bake"  # Key datablock ID property: names of the keys of the last bake
 _STATE_PROPS = (data.STATE, data.STATE_TRIS, data.STATE_ALPHA, data.STATE_THICKNESS,
@@ -49,11 +50,6 @@ def _coords32(key):
     co = np.empty(len(key.data) * 3, np.float32)
     key.data.foreach_get("co", co)
     return co
-
-
-def _leave_edit_mode(context, obj):
-    if obj.data.is_editmode and context.object == obj:
-        bpy.ops.object.mode_set(mode='OBJECT')
 
 
 def _object(uid):
@@ -326,7 +322,7 @@ class PLASTIC_DEFORM_OT_bake_shape_key(bpy.types.Operator):
 
     def execute(self, context):
         obj = data.mesh_for(context)
-        _leave_edit_mode(context, obj)
+        leave_edit_mode(context, obj)
         if jobs.running(obj) is not None or running(obj) is not None:
             self.report({'ERROR'}, f"A solve is running on '{obj.name}'. Wait for it (or cancel "
                         "it), then bake.")
@@ -371,7 +367,7 @@ class PLASTIC_DEFORM_OT_bake_animation(bpy.types.Operator):
 
     def _begin(self, context, preview):
         obj = data.mesh_for(context)
-        _leave_edit_mode(context, obj)
+        leave_edit_mode(context, obj)
         scene = context.scene
         for prop, value in (("frame_start", scene.frame_start), ("frame_end", scene.frame_end)):
             if not self.properties.is_property_set(prop):
@@ -387,17 +383,13 @@ class PLASTIC_DEFORM_OT_bake_animation(bpy.types.Operator):
         return Bake(obj, scene, range(self.frame_start, self.frame_end + 1), preview,
                     self.warm_start)
 
-    def _done(self, bake):
-        self.report({bake.level}, bake.message)
-        return {'FINISHED'} if bake.state == "finished" else {'CANCELLED'}
-
     def execute(self, context):
         bake = self._begin(context, preview=False)
         if bake is None:
             return {'CANCELLED'}
         while not bake.pump():
             time.sleep(0.005)
-        return self._done(bake)
+        return report_end(self, bake)
 
     def invoke(self, context, event):
         if bpy.app.background or context.window is None:
@@ -406,32 +398,14 @@ class PLASTIC_DEFORM_OT_bake_animation(bpy.types.Operator):
         if self.bake is None:
             return {'CANCELLED'}
         if self.bake.done:
-            return self._done(self.bake)
-        wm = context.window_manager
-        self.timer = wm.event_timer_add(0.1, window=context.window)
-        wm.modal_handler_add(self)
-        return {'RUNNING_MODAL'}
+            return report_end(self, self.bake)
+        return run_modal(self, context)
 
     def modal(self, context, event):
-        if event.type == 'ESC' and event.value == 'PRESS':
-            self.bake.cancel()  # the frame's solve returns promptly; the next pump ends the bake
-            return {'RUNNING_MODAL'}
-        if event.type != 'TIMER':
-            return {'PASS_THROUGH'}
-        done = self.bake.pump()
-        context.workspace.status_text_set(None if done else self.bake.progress())
-        for area in context.window.screen.areas:
-            if area.type == 'VIEW_3D':
-                area.tag_redraw()
-        if not done:
-            return {'PASS_THROUGH'}
-        context.window_manager.event_timer_remove(self.timer)
-        return self._done(self.bake)
+        return modal_tick(self, context, event, self.bake, self.bake.cancel, self.bake.progress)
 
     def cancel(self, context):
-        context.window_manager.event_timer_remove(self.timer)
-        context.workspace.status_text_set(None)
-        self.bake.stop()
+        cancel_modal(self, context, self.bake, self.bake.progress)
 
 
 def _stop_all():

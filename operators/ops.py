@@ -7,6 +7,7 @@ from bpy.props import BoolProperty, StringProperty
 from mathutils import Vector
 
 from . import api, data, jobs
+from .common import cancel_modal, leave_edit_mode, modal_tick, run_modal
 
 
 def _landmark_collection(obj, scene):
@@ -38,11 +39,6 @@ def _bind_nearest(obj, empties, points, coll=None):
         _bind(e, obj, v, verts[v], topo)
         if coll is not None and e.name not in coll.objects:
             coll.objects.link(e)
-
-
-def _leave_edit_mode(context, obj):
-    if obj.data.is_editmode and context.object == obj:
-        bpy.ops.object.mode_set(mode='OBJECT')
 
 
 def _empty(name):
@@ -207,7 +203,7 @@ class PLASTIC_DEFORM_OT_solve(bpy.types.Operator):
 
     def execute(self, context):
         obj = data.mesh_for(context)
-        _leave_edit_mode(context, obj)
+        leave_edit_mode(context, obj)
         try:
             problem, result, key = api.run(obj, verbose=True)
         except data.PlasticError as err:
@@ -220,36 +216,19 @@ class PLASTIC_DEFORM_OT_solve(bpy.types.Operator):
         if bpy.app.background or context.window is None:
             return self.execute(context)  # no event loop: timers would never fire
         obj = data.mesh_for(context)
-        _leave_edit_mode(context, obj)
+        leave_edit_mode(context, obj)
         try:
             self.job = jobs.start(obj, preview=True)
         except data.PlasticError as err:
             self.report({'ERROR'}, str(err))
             return {'CANCELLED'}
-        wm = context.window_manager
-        self.timer = wm.event_timer_add(0.1, window=context.window)
-        wm.modal_handler_add(self)
-        return {'RUNNING_MODAL'}
+        return run_modal(self, context)
 
     def modal(self, context, event):
-        if event.type == 'ESC' and event.value == 'PRESS':
-            self.job.cancel.set()  # the worker returns promptly; the next pump finishes the job
-            return {'RUNNING_MODAL'}
-        if event.type != 'TIMER':
-            return {'PASS_THROUGH'}
-        done = self.job.pump()
-        for area in context.window.screen.areas:
-            if area.type == 'VIEW_3D':
-                area.tag_redraw()
-        if not done:
-            return {'PASS_THROUGH'}
-        context.window_manager.event_timer_remove(self.timer)
-        self.report({self.job.level}, self.job.message)
-        return {'FINISHED'} if self.job.state == "finished" else {'CANCELLED'}
+        return modal_tick(self, context, event, self.job, self.job.cancel.set)
 
     def cancel(self, context):
-        context.window_manager.event_timer_remove(self.timer)
-        self.job.stop()
+        cancel_modal(self, context, self.job)
 
 
 class PLASTIC_DEFORM_OT_cancel(bpy.types.Operator):

@@ -206,7 +206,7 @@ def test_escape_mid_bake_leaves_nothing_half_done():
     obj.data.attributes[data.STRETCH].data.foreach_get("color", stretch)
 
     cls = bpy.types.PLASTIC_DEFORM_OT_bake_animation  # stands in for the operator instance
-    op = type("Op", (), {"_done": cls._done})()
+    op = type("Op", (), {})()
     op.bake = bake.Bake(obj, scene, FRAMES, preview=True)
     op.timer = bpy.context.window_manager.event_timer_add(0.1, window=bpy.context.window)
     op.reports = []
