@@ -160,8 +160,9 @@ def peer_markdown(results):
              "dH target (large-strain cases): our dH p99 below every peer that reaches the "
              "landmarks (error <= 1); 'vs all' also counts peers that stop short.", "",
              "| case | ours dH p99 | lowest peer dH p99 (reaching landmarks) | dH target | vs all "
-             "peers | ours / ARAP time | ours / Laplacian time | same run | plot |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "peers | RMS to GT % diag: ours (lowest peer) | ours / ARAP time | ours / Laplacian time | "
+             "same run | plot |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for d in with_peers:
         c = d.get("comparison") or {}
         t = (c.get("targets") or {}).get("dH_p99_below_every_peer") or {}
@@ -174,9 +175,15 @@ def peer_markdown(results):
                   "below" if t["met_against_all_peers"] else "not below")
         ratio = c.get("time_ratio_ours_to_peer") or {}
         same = c.get("same_run") or {}
+        gt = {m: r.get("rms_to_ground_truth_percent_diag") for m, r in _methods(d)[1:]
+              if r.get("status") == "ok" and r.get("rms_to_ground_truth_percent_diag") is not None}
+        gt_low = min(gt.items(), key=lambda kv: kv[1]) if gt else None
+        gt_cell = "-" if d.get("rms_to_ground_truth_percent_diag") is None else (
+            _f(d["rms_to_ground_truth_percent_diag"])
+            + (f" ({_f(gt_low[1])} {gt_low[0]})" if gt_low else ""))
         lines.append(f"| {d['case']} | {_f(t.get('ours'))} | "
                      + (f"{_f(low[1])} ({low[0]})" if low else "-")
-                     + f" | {target} | {vs_all} | {_f(ratio.get('arap'))} | "
+                     + f" | {target} | {vs_all} | {gt_cell} | {_f(ratio.get('arap'))} | "
                      f"{_f(ratio.get('laplacian'))} | "
                      f"{'yes' if same and all(same.values()) else 'no'} | "
                      f"[png](plots/{d['case']}_dH.png) |")
@@ -208,6 +215,10 @@ def peer_markdown(results):
                      _f(r.get("total_seconds")), "-" if m == "ours" else _f(ratio.get(m)),
                      _f(r.get("peak_memory_mb"), ".0f")]
             lines.append("| " + " | ".join(cells) + " |")
+        gt = (d.get("metrics") or {}).get("ground_truth_curvature_change")
+        if gt:
+            lines.append(f"| exact answer (ground truth) | - | 0 | {_f(gt.get('mean'))} | "
+                         f"{_f(gt.get('p99'))} | {_f(gt.get('max'))} |" + " - |" * (len(hdr) - 6))
         notes = sorted({v["notes"] for _, r in _methods(d) for v in r.get("variants") or []
                         if v.get("notes")})
         lines += [""] + [f"- note: {n}" for n in notes] if notes else []
