@@ -196,8 +196,7 @@ def peer_markdown(results):
                   "| " + " | ".join(hdr) + " |", "|" + "---|" * len(hdr)]
         for m, r in _methods(d):
             if r.get("status") != "ok":
-                lines.append(f"| {m} | **{r.get('status')}** {(r.get('error') or '')[:70]} |"
-                             + " - |" * (len(hdr) - 2))
+                lines.append(f"| {m} | **{r.get('status')}** (see note) |" + " - |" * (len(hdr) - 2))
                 continue
             mt = r.get("metrics") or {}
             dh = mt.get("curvature_change") or {}
@@ -219,8 +218,10 @@ def peer_markdown(results):
         if gt:
             lines.append(f"| exact answer (ground truth) | - | 0 | {_f(gt.get('mean'))} | "
                          f"{_f(gt.get('p99'))} | {_f(gt.get('max'))} |" + " - |" * (len(hdr) - 6))
-        notes = sorted({v["notes"] for _, r in _methods(d) for v in r.get("variants") or []
+        notes = sorted({f"{m}: {v['notes']}" for m, r in _methods(d) for v in r.get("variants") or []
                         if v.get("notes")})
+        notes += [f"{m} {r.get('status')}: {r.get('error') or ''}" for m, r in _methods(d)
+                  if r.get("status") != "ok"]
         lines += [""] + [f"- note: {n}" for n in notes] if notes else []
     return lines
 
