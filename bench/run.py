@@ -471,6 +471,17 @@ def compare(data):
         "met_against_all_peers": below(peer_p99),
         "rule": f"met: ours < the dH p99 of every peer whose landmark max error <= {LM_OK} "
                 "(diag 100); met_against_all_peers: also against peers that stop short"}
+    if ours and ours.get("rms_to_ground_truth_percent_diag") is not None:
+        gt = {m: p["rms_to_ground_truth_percent_diag"] for m, p in peers.items()
+              if p.get("rms_to_ground_truth_percent_diag") is not None}
+        ours_gt = ours["rms_to_ground_truth_percent_diag"]
+        out["targets"]["rms_to_ground_truth_below_every_peer"] = {
+            "applies": True, "ours": ours_gt, "peers": gt,
+            "met": all(ours_gt < v for v in gt.values()) if gt else None}
+        exact = ours["metrics"]["ground_truth_curvature_change"]["p99"]
+        out["targets"]["dH_p99_below_every_peer"]["note"] = (
+            f"the exact answer's own dH p99 is {exact:.3g}: with a ground truth, dH measures "
+            "change, not error; RMS to the ground truth is the quality measure")
     out["targets"]["total_time_vs"] = {m: out["time_ratio_ours_to_peer"].get(m) for m in TIME_PEERS}
     out["missed"] = [k for k, t in out["targets"].items()
                      if isinstance(t, dict) and t.get("applies") and t.get("met") is False]
@@ -578,11 +589,17 @@ def _read_json(path):
 
 def _methods(spec, parser):
     """``(methods, skipped)``: the methods to run (``ours`` and peer names) and ``{peer:
-    reason}`` for peers that cannot run here. Default: ours + every available peer."""
+    reason}`` for peers that cannot run here. Default: ours + every available peer; ``none``:
+    nothing (only recompute ``comparison`` from the files)."""
     from bench.peers import available
 
     why = available()
-    names = ["ours", *PEER_METHODS] if spec is None else [m.strip() for m in spec.split(",") if m.strip()]
+    if spec is None:
+        names = ["ours", *PEER_METHODS]
+    elif spec.strip() == "none":
+        names = []
+    else:
+        names = [m.strip() for m in spec.split(",") if m.strip()]
     bad = [m for m in names if m != "ours" and m not in PEER_METHODS]
     if bad:
         parser.error(f"unknown method(s) {', '.join(bad)}; known: ours, {', '.join(PEER_METHODS)}")
@@ -629,7 +646,8 @@ def main(argv=None):
     p.add_argument("--save-vertices", action="store_true", help="also write <case>.vertices.npy")
     p.add_argument("--no-summary", action="store_true", help="do not regenerate SUMMARY.md")
     p.add_argument("--methods", help="comma-separated: ours and/or peers "
-                   f"({', '.join(PEER_METHODS)}); default ours + the peers available here")
+                   f"({', '.join(PEER_METHODS)}); default ours + the peers available here; "
+                   "'none' only recomputes the comparisons")
     p.add_argument("--worker", help=argparse.SUPPRESS)
     p.add_argument("--method", help=argparse.SUPPRESS)
     args = p.parse_args(argv)

@@ -78,3 +78,16 @@ def test_compare_skips_peers_that_stop_short():
     assert t["applies"] and t["met"] is True and t["met_against_all_peers"] is False
     assert c["time_ratio_ours_to_peer"] == pytest.approx({"arap": 100.0, "laplacian": 50.0})
     assert c["same_run"] == {"arap": True, "laplacian": False} and c["missed"] == []
+
+
+def test_compare_with_a_ground_truth_judges_by_the_distance_to_it():
+    ours = {**_variant(0.0, 20.0), "case": "bunny_grow", "total_seconds": 1.0,
+            "rms_to_ground_truth_percent_diag": 0.9}
+    ours["metrics"]["ground_truth_curvature_change"] = {"p99": 27.0}
+    ours["peers"] = {"arap": {**_variant(0.0, 10.0), "total_seconds": 0.1,
+                              "rms_to_ground_truth_percent_diag": 14.0}}
+    c = compare(ours)
+    assert c["targets"]["rms_to_ground_truth_below_every_peer"]["met"] is True
+    assert c["targets"]["dH_p99_below_every_peer"]["met"] is False
+    assert "27" in c["targets"]["dH_p99_below_every_peer"]["note"]
+    assert c["missed"] == ["dH_p99_below_every_peer"]
