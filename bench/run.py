@@ -672,6 +672,8 @@ def main(argv=None):
         path = args.out / f"{name}.json"
         old = _read_json(path)
         if "ours" not in methods:
+            if old is None and not methods:
+                continue                      # --methods none: nothing to recompute
             data = old or {"case": name, "status": "missing", "error": "ours not run yet"}
             failures += _run_peers(name, data, methods, skipped, args, bar)
             bar.done += 1

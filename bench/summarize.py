@@ -178,15 +178,19 @@ def peer_markdown(results):
         gt = {m: r.get("rms_to_ground_truth_percent_diag") for m, r in _methods(d)[1:]
               if r.get("status") == "ok" and r.get("rms_to_ground_truth_percent_diag") is not None}
         gt_low = min(gt.items(), key=lambda kv: kv[1]) if gt else None
+        gt_t = (c.get("targets") or {}).get("rms_to_ground_truth_below_every_peer")
         gt_cell = "-" if d.get("rms_to_ground_truth_percent_diag") is None else (
             _f(d["rms_to_ground_truth_percent_diag"])
-            + (f" ({_f(gt_low[1])} {gt_low[0]})" if gt_low else ""))
+            + (f" ({_f(gt_low[1])} {gt_low[0]})" if gt_low else "") + f" {_met(gt_t)}")
         lines.append(f"| {d['case']} | {_f(t.get('ours'))} | "
                      + (f"{_f(low[1])} ({low[0]})" if low else "-")
                      + f" | {target} | {vs_all} | {gt_cell} | {_f(ratio.get('arap'))} | "
                      f"{_f(ratio.get('laplacian'))} | "
                      f"{'yes' if same and all(same.values()) else 'no'} | "
                      f"[png](plots/{d['case']}_dH.png) |")
+    notes = [(d["case"], (d.get("comparison") or {}).get("targets", {})
+              .get("dH_p99_below_every_peer", {}).get("note")) for d in with_peers]
+    lines += [""] + [f"- {case}: {n}" for case, n in notes if n]
     hdr = ["method", "variant", "lm err max", "dH mean", "dH p99", "dH max", "self-int",
            "broken tri", "vol change", "RMS to GT % diag", "it", "total s", "ours / peer time",
            "peak MB"]
