@@ -52,7 +52,8 @@ def plot_case(data, path):
             frac = counts / max(m["curvature_change"]["n"], 1)
             ax.stairs(frac, edges, color=color, lw=1.8, label=_label(method, r))
         else:
-            ax.plot([], [], color=color, lw=1.8, label=_label(method, r) + " (no histogram: mean dotted, max dash-dot)")
+            ax.plot([], [], color=color, lw=1.8,
+                    label=_label(method, r) + " (no histogram: mean dotted, max dash-dot)")
             for k, ls in (("mean", ":"), ("max", "-.")):
                 ax.axvline(m["curvature_change"][k], color=color, ls=ls, lw=1.2)
         ax.axvline(m["curvature_change"]["p99"], color=color, ls="--", lw=1.0)
