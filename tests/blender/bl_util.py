@@ -1,5 +1,6 @@
 """Scene helpers for the Blender tests (imported by the test modules)."""
 
+import time
 from pathlib import Path
 
 import bmesh
@@ -63,3 +64,12 @@ def pole_setup(obj, pull=0.3):
     lm_top.location = target  # landmark Empties are unparented
     bpy.context.view_layer.update()
     return top, bottom, target
+
+
+def finish(task, timeout=120.0):
+    """Pump a background task (``jobs.Job``, ``bake.Bake``) on this thread until it is done."""
+    end = time.perf_counter() + timeout
+    while not task.pump():
+        assert time.perf_counter() < end, "did not finish"
+        time.sleep(0.005)
+    return task

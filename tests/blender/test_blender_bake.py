@@ -46,14 +46,6 @@ def _baked():
     return [f"Plastic Deform f{f:04d}" for f in FRAMES]
 
 
-def _run(b, timeout=120.0):
-    end = time.perf_counter() + timeout
-    while not b.pump():
-        assert time.perf_counter() < end, "bake did not finish"
-        time.sleep(0.005)
-    return b
-
-
 def _cold(obj):
     """A separate cold solve of each frame's targets (nothing written)."""
     obj.plastic_deform.warm_start = False
@@ -138,7 +130,7 @@ def test_baked_frames_reproduce_per_frame_solves(monkeypatch):
     obj.plastic_deform.warm_start = False  # the panel's: the bake continues frame to frame anyway
     scene = bpy.context.scene
     scene.frame_set(2)
-    b = _run(bake.Bake(obj, scene, FRAMES))
+    b = u.finish(bake.Bake(obj, scene, FRAMES))
     monkeypatch.undo()
     assert b.state == "finished", b.message
     assert scene.frame_current == 2

@@ -19,14 +19,6 @@ from plastic_deform.solver.backend import igl_import_error
 import bl_util as u
 
 
-def _wait(job, timeout=120.0):
-    end = time.perf_counter() + timeout
-    while not job.pump():
-        assert time.perf_counter() < end, "solve did not finish"
-        time.sleep(0.01)
-    return job
-
-
 def _started(obj):
     job = jobs.start(obj)
     end = time.perf_counter() + 5
@@ -48,7 +40,7 @@ def test_thread_delivers_progress_in_order():
     job = jobs.start(obj)
     assert job.thread.is_alive() or not job.queue.empty()
     assert jobs.running(obj) is job
-    _wait(job)
+    u.finish(job)
     assert job.state == "finished", job.message
     assert [it["index"] for it in job.history] == list(range(len(job.history)))
     assert len(job.history) == len(job.result.iterations) >= 2
@@ -76,7 +68,7 @@ def test_cancel_is_prompt_and_leaves_mesh_unchanged(gated):
     t = time.perf_counter()
     bpy.context.view_layer.objects.active = obj
     assert bpy.ops.plastic_deform.cancel() == {'FINISHED'}
-    _wait(job)
+    u.finish(job)
     assert time.perf_counter() - t < 0.5
     assert job.state == "cancelled" and "unchanged" in job.message
     assert obj.data.shape_keys is None and data.STATE not in obj.data
@@ -101,11 +93,11 @@ def test_cancel_stops_the_child_solve_and_keeps_the_child(monkeypatch):
     obj, job = _solving(subdivisions=3)
     child = job.child
     job.cancel.set()
-    _wait(job)
+    u.finish(job)
     assert job.state == "cancelled" and "unchanged" in job.message
     assert obj.data.shape_keys is None and child.alive  # previews taken back; caches kept
     obj.plastic_deform.max_iters = 2
-    again = _wait(jobs.start(obj))
+    again = u.finish(jobs.start(obj))
     assert again.state == "finished" and again.child is child
     assert again.result.timings["reused_shell_count"] == 1  # the set-up of the cancelled solve
 
@@ -115,7 +107,7 @@ def test_cancel_kills_a_child_that_does_not_stop_in_time(monkeypatch):
     obj, job = _solving(subdivisions=5)  # 10k triangles: a Newton step takes a second
     t = time.perf_counter()
     job.cancel.set()
-    _wait(job)
+    u.finish(job)
     assert time.perf_counter() - t < 0.5
     assert job.state == "cancelled" and "unchanged" in job.message
     assert not job.child.alive and obj.data.shape_keys is None
@@ -124,15 +116,15 @@ def test_cancel_kills_a_child_that_does_not_stop_in_time(monkeypatch):
 def test_next_solve_of_the_object_reuses_its_child():
     obj = u.make_sphere()
     _ready(obj, max_iters=2)
-    first = _wait(jobs.start(obj))
+    first = u.finish(jobs.start(obj))
     data.landmark_empties(obj)[0].location.x += 0.05
-    second = _wait(jobs.start(obj))
+    second = u.finish(jobs.start(obj))
     assert first.state == second.state == "finished" and second.child is first.child
     assert "reused_shell_count" not in first.result.timings
     assert second.result.timings["reused_shell_count"] == 1
     other = u.make_sphere(name="Other", location=(3, 0, 0))
     _ready(other, max_iters=2)
-    third = _wait(jobs.start(other))
+    third = u.finish(jobs.start(other))
     assert third.child is not first.child and not first.child.alive  # one idle child at most
 
 
@@ -167,7 +159,7 @@ def test_undo_or_redo_during_a_solve_cancels_it(step):
 def test_child_that_dies_is_reported():
     obj, job = _solving()
     job.child.proc.kill()  # not a cancel: e.g. the OS killed it for memory
-    _wait(job)
+    u.finish(job)
     assert job.state == "failed" and job.level == 'ERROR'
     assert "solver process ended unexpectedly" in job.message
     assert obj.data.shape_keys is None
@@ -230,7 +222,7 @@ def test_object_changed_while_solving_is_not_written(monkeypatch, change):
     job = jobs.start(obj)
     change(obj)
     gate.set()
-    _wait(job)
+    u.finish(job)
     assert job.state == "refused" and "not written" in job.message, job.message
     assert job.result is not None and not job.result.cancelled  # the result is kept
     obj = bpy.data.objects.get("Ball") or bpy.data.objects.get("Elsewhere")
@@ -252,7 +244,7 @@ def test_worker_error_is_reported_with_selection():
     bm.free()
     (e,) = u.add_landmarks(obj, [0])
     e.location.z += 0.2
-    job = _wait(jobs.start(obj))
+    job = u.finish(jobs.start(obj))
     assert job.state == "failed" and job.level == 'ERROR'
     assert "1 non-manifold edges (selected)" in job.message
     assert sum(ed.select for ed in obj.data.edges) == 1
@@ -417,7 +409,7 @@ def test_preview_writes_iterates_then_result(monkeypatch):
         assert np.allclose(_key(obj), basis + off, atol=1e-6)
         assert obj.active_shape_key.name == "Plastic Deform" and obj.active_shape_key.value == 1.0
     gate.release()
-    _wait(job)
+    u.finish(job)
     assert job.state == "finished", job.message
     assert [k.name for k in obj.data.shape_keys.key_blocks] == ["Basis", "Plastic Deform"]
     assert np.allclose(_key(obj), basis + 0.3, atol=1e-6) and data.STATE in obj.data
@@ -433,7 +425,7 @@ def test_preview_new_key_per_solve_writes_one_key(monkeypatch):
     gate.release()
     _pump_until(job, lambda: job.previewed == 1)
     gate.release()
-    _wait(job)
+    u.finish(job)
     assert job.state == "finished" and job.previewed >= 1
     assert [k.name for k in obj.data.shape_keys.key_blocks] == ["Basis", "Plastic Deform"]
     assert job.key == "Plastic Deform"
@@ -448,7 +440,7 @@ def test_preview_without_flag_writes_nothing_until_done(monkeypatch):
     _pump_until(job, lambda: len(job.history) == 1)
     assert obj.data.shape_keys is None and job.previewed == 0
     gate.release()
-    _wait(job)
+    u.finish(job)
     assert job.state == "finished"
 
 
@@ -476,7 +468,7 @@ def test_preview_cancel_restores_keys(monkeypatch, before):
     _pump_until(job, lambda: job.previewed >= 1 and len(job.history) == 2)
     assert obj.data.shape_keys is not None
     job.cancel.set()
-    _wait(job)
+    u.finish(job)
     assert job.state == "cancelled" and "unchanged" in job.message
     if snapshot is None:
         assert obj.data.shape_keys is None
@@ -506,7 +498,7 @@ def test_preview_stop_and_refused_restore(monkeypatch):
     basis.data[7].co.x += 0.1  # the Basis is edited while solving: the result is refused
     edited = data.key_coords(basis)
     gate.release()
-    _wait(job)
+    u.finish(job)
     assert job.state == "refused" and "not written" in job.message
     keys = obj.data.shape_keys.key_blocks  # the preview key is gone, the edited Basis kept
     assert [k.name for k in keys] == ["Basis"] and np.array_equal(data.key_coords(keys[0]), edited)
@@ -515,7 +507,7 @@ def test_preview_stop_and_refused_restore(monkeypatch):
 def test_preview_real_solver_cancel_keeps_previous_result():
     obj = u.make_sphere()
     _ready(obj, max_iters=3)
-    first = _wait(jobs.start(obj))
+    first = u.finish(jobs.start(obj))
     assert first.state == "finished"
     before = _key(obj)
     state = np.array(obj.data[data.STATE])
@@ -528,7 +520,7 @@ def test_preview_real_solver_cancel_keeps_previous_result():
     if not job.done:
         assert len(job.history) >= 1
         job.cancel.set()
-        _wait(job)
+        u.finish(job)
     if job.state == "cancelled":
         assert np.array_equal(_key(obj), before) and np.array_equal(np.array(obj.data[data.STATE]), state)
 
