@@ -2,11 +2,13 @@
 
 The worker never touches bpy. By default it only relays a child process that runs the solver
 (``solver.worker``; preference *Solve in a Separate Process*): long C calls then hold the child's
-GIL, never Blender's, and cancel kills the child at once. ``pump()`` runs on the main thread (the
-modal operator's timer calls it; headless code and tests call it directly): it drains the
-queues, records progress and writes finished results. With ``preview=True`` (the modal Solve) it also writes the newest
-iterate into the result shape key, so the viewport shows the solve converging; a solve that does
-not finish (cancel, failure, refused result) puts the keys back as they were.
+GIL, never Blender's. Cancel asks the child to stop and kills it after ``CANCEL_GRACE``; a child
+that stopped in time stays for the object's next solve with its caches. ``pump()`` runs on the
+main thread (the modal operator's timer calls it; headless code and tests call it directly): it
+drains the queues, records progress and writes finished results. With ``preview=True`` (the
+modal Solve) it also writes the newest iterate into the result shape key, so the viewport shows
+the solve converging; a solve that does not finish (cancel, failure, refused result) puts the
+keys back as they were.
 """
 
 import os
