@@ -387,8 +387,6 @@ def main(argv=None):
 def geometry_micro(case="tube17k", repeat=5):
     """Milliseconds per call, numpy (solver/bench code) vs libigl, for the geometry and metric
     helpers of the backends on one case (outside any solve)."""
-    import numpy as np
-
     from bench import metrics
     from plastic_deform.solver.backend import PythonBackend, igl_import_error
 

@@ -14,7 +14,6 @@ Writes ``live.json`` and ``live.md`` into ``--out``.
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -47,7 +46,7 @@ def _row(result, seconds):
             "newton_steps": t.get("newton_count", 0), "converged": result.converged,
             "landmark_error_diag100": result.landmark_error_diag100,
             "solver_seconds": result.total_seconds,
-            "timings": {k: v for k, v in t.items()}}
+            "timings": dict(t)}
 
 
 def run_size(subdivisions, drags):
@@ -62,7 +61,7 @@ def run_size(subdivisions, drags):
                     settings=Settings())
         cold, cold_s = _solve(child, dict(base, targets=target[None]))
         rows, state = [], cold.plastic
-        for k in range(drags):
+        for _ in range(drags):
             target = target + np.array([0.01 * size, 0.0, 0.0])
             warm, secs = _solve(child, dict(base, targets=target[None], warm_start=state))
             rows.append(_row(warm, secs))
@@ -88,7 +87,7 @@ def markdown(results):
                      f"{drags} | {r['target_seconds'] or '-'} | "
                      f"{'-' if r['target_met'] is None else 'yes' if r['target_met'] else 'no'} |")
     d = results[-1]["drags"][-1]["timings"]
-    lines += ["", f"Last drag of the largest mesh, seconds: " + ", ".join(
+    lines += ["", "Last drag of the largest mesh, seconds: " + ", ".join(
         f"{k} {v:.2f}" for k, v in d.items() if not k.endswith("_count") and isinstance(v, float))]
     return "\n".join(lines) + "\n"
 

@@ -244,7 +244,7 @@ class Job:
 
 
 class _Cancel(threading.Event):
-    """The job's cancel flag; setting it also runs ``on_set`` (kills the child process)."""
+    """The job's cancel flag; setting it also runs ``on_set`` (stops the child process)."""
 
     on_set = None
 

@@ -163,8 +163,9 @@ class Preferences(bpy.types.AddonPreferences):
     solve_in_process: BoolProperty(
         name="Solve in a Separate Process", default=True,
         description="Run each background solve in its own Python process: the interface never "
-        "stutters and Cancel is instant. Off: solve in a thread of Blender (starts about 0.5 s "
-        "sooner, but large meshes can freeze the interface for a moment)")
+        "stutters and Cancel takes at most a quarter second. Off: solve in a thread of Blender "
+        "(the first solve of a mesh starts about 0.25 s sooner, but large meshes can freeze the "
+        "interface for a moment)")
 
     def draw(self, _context):
         self.layout.prop(self, "solve_in_process")

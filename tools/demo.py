@@ -41,7 +41,7 @@ if "bpy" not in sys.modules:  # the bpy module: keep the user's Blender config u
 import bpy  # noqa: E402
 import bmesh  # noqa: E402  (the bpy module makes bmesh importable only after bpy)
 import numpy as np  # noqa: E402
-from mathutils import Matrix, Vector  # noqa: E402
+from mathutils import Vector  # noqa: E402
 
 
 def parse_args():

@@ -60,7 +60,7 @@ def pole_setup(obj, pull=0.3):
     lm_top, lm_bottom = add_landmarks(obj, [top, bottom])
     lm_bottom.plastic_landmark.anchor = True
     target = np.array(lm_top.matrix_world.translation) + np.array(
-        obj.matrix_world.to_3x3() @ __import__("mathutils").Vector((0, 0, pull)))
+        obj.matrix_world.to_3x3() @ Vector((0, 0, pull)))
     lm_top.location = target  # landmark Empties are unparented
     bpy.context.view_layer.update()
     return top, bottom, target

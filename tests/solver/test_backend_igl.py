@@ -210,9 +210,7 @@ def test_igl_holds_the_gil_during_a_factorization():
     th.start()
     try:
         time.sleep(0.02)
-        t0 = time.perf_counter()
         be.factor(K)
-        t1 = time.perf_counter()
     finally:
         stop.set()
         th.join()
