@@ -411,6 +411,166 @@ def _tube():
     )
 
 
+# -------------------------------------------------------------------------------------------
+# Figure cases: gingerman (Fig. 15), beetle (Fig. 10), checkerboard (Fig. 13), armadillo
+# -------------------------------------------------------------------------------------------
+
+def _rot_z(points, center, degrees):
+    """Rotate points (k, 3) about the z axis through ``center`` by ``degrees`` (counter-clockwise)."""
+    a = np.radians(degrees)
+    R = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    return (np.asarray(points) - center) @ R.T + center
+
+
+def gingerman_picks(V, F):
+    """Deterministic picks on ``woody-hi.off`` (planar, z = 0, +y up, head at the top).
+
+    - Feet: the bottom layer (y < y_min + 10% of the height) splits into two connected components
+      (the feet); each foot's vertex is its lowest one (min y, ties by index), left = smaller x.
+    - Hands: the left-most and right-most layers (10% of the width each) are one component each
+      (the hands); the vertex is the extreme one (min x / max x).
+    - Torso: the 5 vertices closest to the bounding-box center.
+
+    Returns ``{"left_foot", "right_foot", "left_hand", "right_hand": int, "torso": (5,) int64}``.
+    """
+    lo, hi = V.min(0), V.max(0)
+    ext = hi - lo
+    feet = _components(F, len(V), np.flatnonzero(V[:, 1] < lo[1] + 0.10 * ext[1]))
+    if len(feet) < 2:
+        raise ValueError("gingerman foot pick: feet not separated")
+    feet = sorted(feet[:2], key=lambda c: V[c, 0].mean())
+    left_foot, right_foot = (int(c[np.argmin(V[c, 1])]) for c in feet)
+    left = np.flatnonzero(V[:, 0] < lo[0] + 0.10 * ext[0])
+    right = np.flatnonzero(V[:, 0] > hi[0] - 0.10 * ext[0])
+    left_hand = int(left[np.argmin(V[left, 0])])
+    right_hand = int(right[np.argmax(V[right, 0])])
+    d = np.linalg.norm(V - (lo + hi) / 2, axis=1)
+    torso = np.sort(np.argsort(d, kind="stable")[:5]).astype(np.int64)
+    return {"left_foot": left_foot, "right_foot": right_foot, "left_hand": left_hand,
+            "right_hand": right_hand, "torso": torso}
+
+
+def _gingerman():
+    V, F = load_mesh("smgp_course/woody-hi.off")
+    p = gingerman_picks(V, F)
+    center = V[p["torso"]].mean(0)
+    feet = [p["left_foot"], p["right_foot"]]
+    # legs 1.5x: the feet move down by half their height below the torso center
+    drop = 0.5 * (center[1] - V[feet, 1].mean())
+    t_feet = V[feet] - np.array([0.0, drop, 0.0])
+    # right arm raised 45 degrees about a shoulder 30% of the way from the torso center to the hand
+    rh = V[p["right_hand"]]
+    shoulder = np.array([center[0] + 0.3 * (rh[0] - center[0]), rh[1], 0.0])
+    t_rh = _rot_z(rh[None], shoulder, 45.0)
+    landmarks = np.array(feet + [p["right_hand"], p["left_hand"]], dtype=np.int64)
+    targets = np.vstack([t_feet, t_rh, V[p["left_hand"]][None]])
+    return Case(
+        name="gingerman", vertices=V, triangles=F, landmarks=landmarks, targets=targets,
+        fixed=p["torso"], settings={}, ground_truth=None,
+        paper_row=dict(PAPER_TABLE1["gingerman"], note="paper mesh 10139 V; woody-hi is coarser"),
+        description=(f"Fig. 15 2D gingerman: smgp woody-hi.off (planar, z = 0); 5 torso vertices "
+                     f"{p['torso'].tolist()} fixed; feet {feet} moved down by {drop:.1f} (legs "
+                     f"~1.5x), right hand {p['right_hand']} rotated 45 deg up about its shoulder, "
+                     f"left hand {p['left_hand']} held; all targets in the mesh plane."),
+    )
+
+
+def beetle_mesh(faces=3000):
+    """libigl ``beetle.off`` (19887 V / 38656 F) decimated by ``igl.decimate`` to ``faces``
+    triangles (edge collapses, deterministic), unreferenced vertices dropped. The result is one
+    edge-manifold, consistently oriented component (checked with ``solver.mesh.Topology``)."""
+    import igl
+
+    V, F = load_mesh("libigl_tutorial_data/beetle.off")
+    U, G = igl.decimate(V, F, int(faces))[:2]
+    U = np.asarray(U, dtype=np.float64)
+    G = np.asarray(G, dtype=np.int64)
+    used = np.unique(G)
+    remap = np.full(len(U), -1, dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    return U[used].copy(), remap[G]
+
+
+def beetle_picks(V):
+    """Picks on the decimated beetle (length along z, +y up, width along x; the front is +z:
+    the roof peak is behind the middle and the long flat hood slopes down towards +z).
+
+    - Hood landmark: among vertices near the symmetry plane (|x| < 3% of the width) in the front
+      part (z between 60% and 85% of the length), the highest one (max y).
+    - Fixed: the rear (z < z_min + 20% of the length) and the sides of the cabin (|x| > 90% of
+      the half width and z below the middle + 10% of the length).
+    """
+    lo, hi = V.min(0), V.max(0)
+    ext = hi - lo
+    zr = (V[:, 2] - lo[2]) / ext[2]
+    mid = np.abs(V[:, 0] - (lo[0] + hi[0]) / 2) < 0.03 * ext[0]
+    front = np.flatnonzero(mid & (zr > 0.60) & (zr < 0.85))
+    hood = int(front[np.argmax(V[front, 1])])
+    half = np.abs(V[:, 0] - (lo[0] + hi[0]) / 2)
+    fixed = np.flatnonzero((zr < 0.20) | ((half > 0.90 * half.max()) & (zr < 0.60)))
+    return hood, fixed
+
+
+def _beetle():
+    V, F = beetle_mesh(3000)
+    hood, fixed = beetle_picks(V)
+    length = float(np.ptp(V[:, 2]))
+    landmarks = np.array([hood], dtype=np.int64)
+    targets = V[landmarks] + np.array([0.0, 0.0, 0.25 * length])
+    return Case(
+        name="beetle", vertices=V, triangles=F, landmarks=landmarks, targets=targets,
+        fixed=fixed, settings={}, ground_truth=None,
+        paper_row=dict(PAPER_TABLE1["beetle"], note="paper mesh 941 V; ours = libigl beetle "
+                       "decimated to 3000 triangles"),
+        description=(f"Fig. 10 beetle lengthened: libigl beetle.off decimated to {len(F)} "
+                     f"triangles ({len(V)} V); rear 20% and cabin sides fixed ({len(fixed)}); "
+                     f"hood vertex {hood} moved forward by 25% of the car length."),
+    )
+
+
+def _checkerboard(n=41, half=2, degrees=90.0):
+    V, F = grid_plate(n)
+    i, j = np.arange(n * n) % n, np.arange(n * n) // n
+    fixed = np.flatnonzero((i == 0) | (j == 0) | (i == n - 1) | (j == n - 1))
+    c = n // 2
+    landmarks = np.flatnonzero((np.abs(i - c) <= half) & (np.abs(j - c) <= half))
+    targets = _rot_z(V[landmarks], V[c * n + c], degrees)
+    k = 2 * half + 1
+    return Case(
+        name="checkerboard", vertices=V, triangles=F, landmarks=landmarks, targets=targets,
+        fixed=fixed, settings={}, ground_truth=None, paper_row=None,
+        description=(f"Fig. 13 (c) rotational constraint: {n}x{n} flat plate on [0,1]^2 "
+                     f"({n * n} V / {len(F)} F); the {len(fixed)} boundary vertices fixed, the "
+                     f"central {k}x{k} patch ({len(landmarks)} landmarks) rotated by {degrees:g} "
+                     f"deg in-plane about the center."),
+    )
+
+
+def armadillo_picks(V, F):
+    """Picks on libigl's ``armadillo.obj`` (+y up): feet = every vertex in the bottom 5% of the
+    height (two components); hand = every vertex in the left-most 5% of the width (-x, one
+    component: the right hand of the armadillo as it faces +z)."""
+    lo, hi = V.min(0), V.max(0)
+    ext = hi - lo
+    feet = np.flatnonzero(V[:, 1] < lo[1] + 0.05 * ext[1])
+    hand = _components(F, len(V), np.flatnonzero(V[:, 0] < lo[0] + 0.05 * ext[0]))[0]
+    return feet, np.sort(hand)
+
+
+def _armadillo():
+    V, F = load_mesh("libigl_tutorial_data/armadillo.obj")
+    feet, hand = armadillo_picks(V, F)
+    lift = 0.2 * float(np.ptp(V[:, 1]))
+    return Case(
+        name="armadillo", vertices=V, triangles=F, landmarks=hand,
+        targets=V[hand] + np.array([0.0, lift, 0.0]), fixed=feet, settings={},
+        ground_truth=None, paper_row=None,
+        description=(f"scale test: libigl armadillo.obj ({len(V)} V / {len(F)} F); feet (bottom "
+                     f"5%, {len(feet)} vertices) fixed; the -x hand (left-most 5%, {len(hand)} "
+                     f"landmarks) translated up by 20% of the height."),
+    )
+
+
 _BUILDERS = {
     "squarespike": _squarespike,
     "sphere": _sphere,
@@ -420,7 +580,11 @@ _BUILDERS = {
     "cylinder": lambda: _botsch_sorkine("cylinder"),
     "cactus": lambda: _botsch_sorkine("cactus"),
     "bar": lambda: _botsch_sorkine("bar"),
+    "beetle": _beetle,
+    "checkerboard": _checkerboard,
+    "gingerman": _gingerman,
     "plane": lambda: _botsch_sorkine("plane"),
+    "armadillo": _armadillo,
 }
 
 #: All case names, smallest first.

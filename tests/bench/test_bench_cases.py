@@ -132,3 +132,77 @@ def test_registry():
     assert set(C.QUICK) <= set(C.CASES)
     with pytest.raises(KeyError):
         C.get_case("nope")
+
+
+def _topology(c):
+    from plastic_deform.solver.mesh import Topology, check_geometry
+    check_geometry(c.vertices, c.triangles)
+    return Topology(c.triangles, c.n_vertices)          # raises for non-manifold / misoriented
+
+
+def _deterministic(name, c):
+    again = C.get_case(name)
+    for a in ("vertices", "triangles", "landmarks", "targets", "fixed"):
+        assert np.array_equal(getattr(c, a), getattr(again, a)), a
+
+
+def test_checkerboard_setup():
+    c = C.get_case("checkerboard")
+    _check_case(c)
+    _deterministic("checkerboard", c)
+    assert (c.n_vertices, c.n_triangles, len(c.fixed), len(c.landmarks)) == (1681, 3200, 160, 25)
+    assert np.all(M.boundary_vertices(c.triangles, c.n_vertices)[c.fixed])
+    ctr = np.array([0.5, 0.5, 0.0])
+    assert np.allclose(np.abs(c.vertices[c.landmarks] - ctr).max(0), [0.05, 0.05, 0.0])
+    # targets: the patch rotated by +90 deg about the center, in-plane
+    d0, d1 = c.vertices[c.landmarks] - ctr, c.targets - ctr
+    assert np.allclose(d1[:, 0], -d0[:, 1]) and np.allclose(d1[:, 1], d0[:, 0])
+    assert np.allclose(c.targets[:, 2], 0.0)
+
+
+@needs_meshes
+def test_gingerman_setup():
+    c = C.get_case("gingerman")
+    _check_case(c)
+    _deterministic("gingerman", c)
+    assert _topology(c).n_components == 1
+    assert (c.n_vertices, c.n_triangles, len(c.landmarks), len(c.fixed)) == (2642, 5040, 4, 5)
+    V = c.vertices
+    lo, hi = V.min(0), V.max(0)
+    lf, rf, rh, lh = c.landmarks
+    assert V[lf, 1] < lo[1] + 0.1 * (hi - lo)[1] and V[rf, 1] < lo[1] + 0.1 * (hi - lo)[1]
+    assert V[lf, 0] < V[rf, 0]                                       # two different feet
+    assert V[rh, 0] == hi[0] and V[lh, 0] == lo[0]                   # hand tips
+    assert np.linalg.norm(V[c.fixed] - (lo + hi) / 2, axis=1).max() < 0.05 * np.ptp(V[:, 1])
+    assert np.allclose(c.targets[:, 2], 0.0)                        # planar
+    assert np.all(c.targets[:2, 1] < V[[lf, rf], 1] - 0.2 * np.ptp(V[:, 1]))    # feet down
+    assert c.targets[2, 1] > V[rh, 1] + 0.1 * np.ptp(V[:, 1])                   # arm raised
+    assert np.allclose(c.targets[3], V[lh])
+
+
+@needs_meshes
+def test_beetle_setup():
+    c = C.get_case("beetle")
+    _check_case(c)
+    _deterministic("beetle", c)
+    top = _topology(c)
+    assert top.n_components == 1 and c.n_triangles == 3000
+    V = c.vertices
+    lo, hi = V.min(0), V.max(0)
+    assert len(c.landmarks) == 1 and 300 < len(c.fixed) < 800
+    h = c.landmarks[0]
+    assert abs(V[h, 0]) < 0.03 * np.ptp(V[:, 0]) and V[h, 2] > lo[2] + 0.6 * np.ptp(V[:, 2])
+    assert np.allclose(c.targets[0] - V[h], [0, 0, 0.25 * np.ptp(V[:, 2])])
+    assert np.all(V[c.fixed, 2] < lo[2] + 0.6 * np.ptp(V[:, 2]))    # nothing fixed at the front
+
+
+@needs_meshes
+def test_armadillo_setup():
+    c = C.get_case("armadillo")
+    _check_case(c)
+    assert (c.n_vertices, c.n_triangles) == (43243, 86482)
+    assert (len(c.landmarks), len(c.fixed)) == (1056, 2867)
+    V = c.vertices
+    assert np.all(V[c.fixed, 1] < V[:, 1].min() + 0.05 * np.ptp(V[:, 1]))
+    assert np.all(V[c.landmarks, 0] < V[:, 0].min() + 0.05 * np.ptp(V[:, 0]))
+    assert np.allclose(c.targets - V[c.landmarks], [0, 0.2 * np.ptp(V[:, 1]), 0])
