@@ -64,8 +64,13 @@ test-np1: $(VENV)/.requirements
 test-np2: $(VENV_NP2)/.requirements
 	PLASTIC_DEFORM_BACKEND=python $(VENV_NP2)/bin/python -m pytest -q tests/solver
 
+# Every case, ours + the peers (needs requirements/bench.txt), then the dH histograms and the
+# side-by-side renders (bench/results/plots/, bench/results/renders/).
 bench: $(VENV)/.requirements
-	$(VENV)/bin/python bench/run.py
+	$(VENV)/bin/pip install --quiet --disable-pip-version-check -r requirements/bench.txt
+	$(VENV)/bin/python bench/run.py --save-vertices
+	$(VENV)/bin/python bench/plots.py
+	$(VENV)/bin/python bench/render.py
 
 clean:
 	rm -rf $(VENV) $(VENV_NP2) $(VENV_BPY5) out build dist
