@@ -296,6 +296,7 @@ def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, *,
     if state is None:
         out, p = vertices.copy(), p0
     else:
+        gn.keep(state)
         out = output(gn.positions(state.x, state.motions))
         p = state.p
     err = np.linalg.norm(out[landmarks] - targets, axis=1).max() * 100.0 / scale

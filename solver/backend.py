@@ -8,6 +8,7 @@ sides) and ``topology(triangles, n_vertices) -> Topology``, plus ``face_normals(
 
 import hashlib
 import os
+import threading
 
 import numpy as np
 import scipy.sparse as sp
@@ -59,23 +60,25 @@ def nested_dissection(pattern, leaf=64):
     return np.concatenate(out)
 
 
-class _Orderings:
-    """The last few nested-dissection orderings by sparsity pattern: every Newton step factors
-    a matrix of the same pattern."""
+class _PerPattern:
+    """``build(K)`` for the last few sparsity patterns: every Newton step factors a matrix of
+    the same pattern, so what depends on the pattern alone is built once."""
 
-    def __init__(self, size=4):
-        self._kept, self._size = {}, size
+    def __init__(self, build, size=4):
+        self._build, self._kept, self._size = build, {}, size
+        self._lock = threading.Lock()  # solves on two objects may run in two threads
 
     def get(self, K):
         key = hashlib.blake2b(K.indptr.tobytes() + K.indices.tobytes(), digest_size=16).digest()
-        if key not in self._kept:
-            if len(self._kept) >= self._size:
-                self._kept.pop(next(iter(self._kept)))
-            self._kept[key] = nested_dissection(K)
-        return self._kept[key]
+        with self._lock:
+            if key not in self._kept:
+                if len(self._kept) >= self._size:
+                    self._kept.pop(next(iter(self._kept)))
+                self._kept[key] = self._build(K)
+            return self._kept[key]
 
 
-_orderings = _Orderings()
+_orderings = _PerPattern(nested_dissection)
 
 
 class _SuperLUFactor:
@@ -94,6 +97,76 @@ class _SuperLUFactor:
         b = np.asarray(b, dtype=np.float64)
         x = np.empty_like(b)
         x[self._perm] = self._lu.solve(b[self._perm])
+        if not np.all(np.isfinite(x)):
+            raise SingularMatrix("matrix is numerically singular")
+        return x
+
+
+def cholmod_import_error():
+    """None when CHOLMOD imports (SuiteSparse, bundled in PyPI ``cvxopt``), else the reason."""
+    try:
+        import cvxopt.cholmod  # noqa: F401
+    except Exception as exc:  # ImportError, or a broken binary wheel
+        return f"cvxopt is not importable ({type(exc).__name__}: {exc}); pip install cvxopt"
+    return None
+
+
+class _CholmodPattern:
+    """What a CHOLMOD factorization needs from the pattern of a symmetric CSC matrix: the
+    entries of its lower triangle, a cvxopt matrix of that pattern whose values are replaced
+    per factorization, and the nested-dissection ordering (CHOLMOD's own AMD gives 4x the
+    factorization time on shell stiffness matrices)."""
+
+    def __init__(self, K):
+        from cvxopt import matrix, spmatrix
+
+        n = K.shape[0]
+        cols = np.repeat(np.arange(n), np.diff(K.indptr))
+        self.lower = K.indices >= cols
+
+        def ints(a):  # cvxopt's 'i' is a C long: 32 bits on Windows
+            return matrix(a.tolist(), tc="i")
+
+        self.matrix = spmatrix(K.data[self.lower].tolist(), ints(K.indices[self.lower]),
+                               ints(cols[self.lower]), (n, n))
+        self.perm = ints(_orderings.get(K))
+        self.lock = threading.Lock()  # self.matrix holds one matrix's values at a time
+
+
+_cholmod_patterns = _PerPattern(_CholmodPattern)
+
+
+class _CholmodFactor:
+    """Supernodal Cholesky of a symmetric K by CHOLMOD (through cvxopt) in our ordering. K that
+    is not positive definite is factored by SuperLU instead, the LU the python path uses, so
+    Newton sees the same directions on every path."""
+
+    def __init__(self, K):
+        from cvxopt import cholmod, matrix
+
+        K = sp.csc_matrix(K, copy=True)
+        K.sort_indices()
+        pattern = _cholmod_patterns.get(K)
+        self._superlu = None
+        with pattern.lock:
+            pattern.matrix.V = matrix(K.data[pattern.lower])
+            self._chol = cholmod.symbolic(pattern.matrix, p=pattern.perm)
+            try:
+                cholmod.numeric(pattern.matrix, self._chol)
+            except ArithmeticError:
+                self._chol = None
+        if self._chol is None:
+            self._superlu = _SuperLUFactor(K)
+
+    def solve(self, b):
+        if self._superlu is not None:
+            return self._superlu.solve(b)
+        from cvxopt import cholmod, matrix
+
+        b = np.asarray(b, dtype=np.float64)
+        x = matrix(np.asfortranarray(b.reshape(len(b), -1)))
+        cholmod.solve(self._chol, x)
+        x = np.array(x).reshape(b.shape)
         if not np.all(np.isfinite(x)):
             raise SingularMatrix("matrix is numerically singular")
         return x
@@ -134,23 +207,18 @@ def get_backend(name="auto"):
     - ``"igl"``: :class:`~.igl_backend.IglBackend` with libigl everywhere, including the
       factorizations (Eigen SimplicialLLT, SparseLU for indefinite K, via
       ``min_quad_with_fixed``); ``ValueError`` (with the reason) when libigl does not import.
-    - ``"auto"``: libigl topology, normals and metrics but **SciPy's SuperLU for the
-      factorizations** (``IglBackend(factorization="scipy")``, name ``"igl+superlu"``) when
-      libigl imports, else :class:`PythonBackend`.
+    - ``"auto"``: libigl topology, normals and metrics with the fastest factorization at hand:
+      CHOLMOD (``"igl+cholmod"``) when cvxopt imports, else SuperLU (``"igl+superlu"``);
+      :class:`PythonBackend` when libigl does not import.
 
-    Evidence (``bench/results/backends.json``, ``python bench/backends.py``, 2-core machine,
-    libigl 2.6.3, nine cases): libigl's ``min_quad_with_fixed_precompute`` holds the GIL for
-    its whole duration -- 0.3 s on tube (3.5k triangles), 0.5-1.6 s on bunny_grow, cactus,
-    cylinder and bar (7-12k), 2.2 s on a 17k-triangle tube, far over the 100 ms a Blender UI
-    frame may lose inside the iteration loop -- and Eigen's simplicial Cholesky is at best
-    comparable to SuperLU (supernodal, releases the GIL): time inside factor() igl/python
-    0.79-1.76x, median 0.97x; igl's solves are slower. So every factorization stays SuperLU.
-    The libigl topology (same arrays, checked attribute by attribute) is built once per solve
-    outside the loop: 0.08 s (longest single call 0.03 s) vs 0.015-0.03 s for numpy at
-    17k triangles, so ``auto`` costs what ``"python"`` costs (within noise) and its
-    deformation is bit-identical to it; the max vertex difference of ``"igl"`` to ``"python"``
-    is 1.1e-7 of the bounding-box diagonal (all nine cases below 1e-6). (Choosing plain python for ``auto``
-    instead would be this function's ``return PythonBackend()``; nothing else depends on it.)
+    Evidence (``bench/results/backends.md``, ``python bench/backends.py``, 2-core machine):
+    libigl's ``min_quad_with_fixed_precompute`` holds the GIL for its whole duration (2.2 s at
+    17k triangles) and Eigen's simplicial Cholesky is at best comparable to SuperLU, so libigl
+    does no factorization in ``auto``. CHOLMOD's supernodal Cholesky in our nested-dissection
+    ordering factors the shell stiffness several times faster than SuperLU (0.4 s vs 1.8 s at
+    20k triangles); it holds the GIL too, which is why the add-on solves in a child process.
+    Indefinite K goes to SuperLU on every path. libigl topology is built once per solve,
+    outside the loop.
 
     ``$PLASTIC_DEFORM_BACKEND`` (``python``/``igl``/``auto``) overrides what ``"auto"``
     resolves to (the test suite uses it); explicit names are never overridden.
@@ -165,7 +233,7 @@ def get_backend(name="auto"):
             return PythonBackend()
         from .igl_backend import IglBackend
 
-        return IglBackend(factorization="scipy")
+        return IglBackend(factorization="scipy" if cholmod_import_error() else "cholmod")
     if name == "python":
         return PythonBackend()
     if name == "igl":

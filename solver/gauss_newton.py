@@ -12,6 +12,7 @@ rank(G) + 1 products. A trial step runs an equilibrium solve warm-started from t
 predictor ``x̃ − K⁻¹ B z``; μ adapts to the ratio of actual to predicted decrease.
 """
 
+import copy
 import logging
 import time
 from dataclasses import dataclass
@@ -28,6 +29,8 @@ from .plasticity import identity_plasticity
 log = logging.getLogger(__name__)
 
 PHI_FLOOR = 1e-20     # Φ of a normalized mesh below which only round-off is left
+STILL = 1e-6          # a step that would move no vertex more than this (diagonal 1) once the
+                      # landmarks are reached is not taken: the shape is final
 
 
 @dataclass
@@ -141,6 +144,9 @@ class GaussNewton:
         self.L, self.D, self.LtL, self.M = reuse.get("metric", self._metric_key, self._metric)
         self.set_alpha(settings.alpha)
         self.eq = Equilibrium(problem.shell, backend, timings, max_iters=settings.max_newton)
+        # The last solve's final equilibrium (with its factor and B): a warm start from that
+        # solve's result begins exactly there, so its first Newton solve is skipped.
+        self._last = reuse.get("final", (problem.shell_key, backend.name), dict)
 
     def _metric(self):
         """Plastic Laplacian L, bias weights D, LᵀL and the damping metric M."""
@@ -286,6 +292,23 @@ class GaussNewton:
 
     # -- main loop -----------------------------------------------------------------------------
 
+    def _kept_state(self, p, x_start):
+        """The kept final state if it is for this p and shell and x_start is its shape (to
+        round-off: a warm start passes the result's vertices back), else None."""
+        kept = self._last.get("final")
+        if kept is None:
+            return None
+        thickness, state = kept
+        if (thickness == self.pb.shell.thickness and np.array_equal(p, state.p)
+                and np.abs(self.positions(state.x, state.motions) - x_start).max() <= 1e-12):
+            self.timings.count("kept_equilibrium")
+            return state
+        return None
+
+    def keep(self, state):
+        """Keep ``state`` (with its factor) for a warm start from this solve's result."""
+        self._last["final"] = (self.pb.shell.thickness, state)
+
     def initial_equilibrium(self, p, x_start, cancel):
         """x̃(p) from x_start; when Newton cannot get there directly (a warm start far from the
         rest shape), follow p0 + t (p − p0) with adaptive t steps."""
@@ -302,29 +325,37 @@ class GaussNewton:
                 eq = trial
         return eq
 
-    def initial_motions(self, x):
-        """Identity, or the shape-matching fit of each free component's landmarks (``prealign``)."""
+    def initial_motions(self, x, start=None):
+        """``start`` (default: identities), then the shape-matching fit of each free component's
+        landmarks on top of it (``prealign``)."""
         pb = self.pb
+        start = start or [(np.eye(3), np.zeros(3))] * len(pb.rigid)
+        if not self.settings.prealign:
+            return list(start)
         motions = []
-        for g, group in enumerate(pb.rigid):
+        for g, (group, (Q0, t0)) in enumerate(zip(pb.rigid, start)):
             mine = pb.landmark_group == g
-            if self.settings.prealign:
-                motions.append(group.fit(x[pb.landmarks[mine]], pb.targets[mine], pb.weights[mine]))
-            else:
-                motions.append((np.eye(3), np.zeros(3)))
+            moved = group.apply(x[pb.landmarks[mine]], (Q0, t0))
+            Q, t = group.fit(moved, pb.targets[mine], pb.weights[mine])
+            motions.append((Q @ Q0, Q @ t0 + t))  # the fit composed after start (same origin)
         return motions
 
     def run(self, p, x_start, progress, cancel, clock):
         """Iterate from p. Returns (state, history, stop_reason, converged, cancelled)."""
         s, pb = self.settings, self.pb
-        eq = self.initial_equilibrium(p, x_start, cancel)
-        if eq is None:
-            if cancel():
-                return None, [], "cancelled", False, True
-            raise SolverError("no elastic equilibrium for the starting plastic state "
-                              "(Newton did not converge); try again without the warm start")
-        motions = self.initial_motions(eq.x)
-        state = State(p, eq, motions)
+        state = self._kept_state(p, x_start)
+        if state is not None:
+            state = copy.copy(state)
+            state.motions = self.initial_motions(state.x, state.motions)
+        else:
+            eq = self.initial_equilibrium(p, x_start, cancel)
+            if eq is None:
+                if cancel():
+                    return None, [], "cancelled", False, True
+                raise SolverError("no elastic equilibrium for the starting plastic state "
+                                  "(Newton did not converge); try again without the warm start")
+            state = State(p, eq, self.initial_motions(eq.x))
+        motions = state.motions
         res = self.residual(p, state.x, motions)
         phi = self.objective(res)
         history = [self._report(0, state, res, phi, 0.0, clock)]
@@ -333,6 +364,7 @@ class GaussNewton:
             return state, history, "landmarks reached", True, False
         mu, reach = s.damping, s.max_displacement
         for index in range(1, s.max_iters + 1):
+            final = self._landmarks_reached(history[-1]) and not self._thinner()
             while True:
                 if cancel():
                     return state, history, "cancelled", False, True
@@ -341,7 +373,9 @@ class GaussNewton:
                 step = self.step(state, res, mu, cancel)
                 if step is None:
                     return state, history, "cancelled", False, True
-                moved = float(np.abs(step.dy).max()) if len(step.dy) else 0.0
+                moved = max(np.abs(step.dy).max(initial=0.0), np.abs(step.zr).max(initial=0.0))
+                if final and moved <= STILL:
+                    return state, history, "landmarks reached", True, False
                 if moved > reach:
                     # Trust region on the predicted displacement: shorten the step rather than
                     # pay an equilibrium solve for a move the linearization cannot carry.
@@ -364,14 +398,14 @@ class GaussNewton:
                     if cancel():
                         return state, history, "cancelled", False, True
                     log.debug("mu %.2e moved %.3f: trial equilibrium failed", mu, moved)
-                    mu, reach = mu * 4, 0.5 * moved
+                    mu, reach, final = mu * 4, 0.5 * moved, False
                     continue
                 res_new = self.residual(p_new, eq.x, motions_new)
                 phi_new = self.objective(res_new)
                 rho = (phi - phi_new) / pred
                 log.debug("mu %.2e moved %.3f pred %.3e rho %.3f newton %d", mu, moved, pred, rho, eq.iterations)
                 if rho <= 1e-4:
-                    mu, reach = mu * 4, 0.5 * moved
+                    mu, reach, final = mu * 4, 0.5 * moved, False  # short steps prove nothing
                     continue
                 if rho > 0.75:
                     mu, reach = mu / 3, min(2 * reach, s.max_displacement)

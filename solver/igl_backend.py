@@ -39,7 +39,7 @@ import scipy.sparse as sp
 
 import igl  # ImportError here means the compiled path is absent; get_backend handles it.
 
-from .backend import _SuperLUFactor
+from .backend import _CholmodFactor, _SuperLUFactor
 from .mesh import Topology
 
 _EMPTY_I = np.zeros(0, dtype=np.int64)
@@ -143,13 +143,17 @@ class IglBackend:
     ``factorization="igl"`` (backend ``"igl"``): Eigen LLT/LU via min_quad_with_fixed, SuperLU
     only as fallback. ``factorization="scipy"``: SuperLU in symmetric mode exactly as
     :class:`~.backend.PythonBackend` (it releases the GIL), everything else by libigl.
+    ``factorization="cholmod"``: CHOLMOD's supernodal Cholesky (PyPI ``cvxopt``), SuperLU for
+    matrices that are not positive definite.
     """
 
+    NAMES = {"igl": "igl", "scipy": "igl+superlu", "cholmod": "igl+cholmod"}
+
     def __init__(self, factorization="igl"):
-        if factorization not in ("igl", "scipy"):
-            raise ValueError(f"factorization must be 'igl' or 'scipy', got {factorization!r}")
+        if factorization not in self.NAMES:
+            raise ValueError(f"factorization must be one of {', '.join(self.NAMES)}, got {factorization!r}")
         self.factorization = factorization
-        self.name = "igl" if factorization == "igl" else "igl+superlu"
+        self.name = self.NAMES[factorization]
         self.version = LIBIGL_VERSION
         self.stats = _Stats()
 
@@ -161,6 +165,8 @@ class IglBackend:
     def factor(self, K):
         if self.factorization == "scipy":
             return _SuperLUFactor(K)
+        if self.factorization == "cholmod":
+            return _CholmodFactor(K)
         return _IglFactor(K, self.stats)
 
     # -- topology ----------------------------------------------------------------------------

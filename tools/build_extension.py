@@ -2,7 +2,7 @@
 
     .venv/bin/python tools/build_extension.py [--platforms linux-x64 ...] [--out dist] [--offline]
 
-1. Downloads the scipy and libigl wheels (versions pinned in requirements/py311-np1.txt) for each
+1. Downloads the scipy, libigl and cvxopt wheels (versions pinned in requirements/py311-np1.txt) for each
    platform and CPython 3.11 into ``wheels/<platform>/`` (gitignored; reused when present):
    ``pip download --only-binary=:all: --no-deps --python-version 3.11 --platform TAG``. numpy is
    never bundled: Blender ships its own (1.2x in 4.2-5.0).
@@ -29,7 +29,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 PYTHON_VERSION = "3.11"  # Blender 4.2-4.5 and 5.0
 BLENDER_VERSION_MAX = "5.1.0"  # exclusive: 5.1 uses Python 3.13
-PACKAGES = ("scipy", "libigl")  # never numpy
+PACKAGES = ("scipy", "libigl", "cvxopt")  # never numpy; cvxopt has no macOS cp311 wheel
 
 # pip --platform tags per Blender platform. pip expands a macOS tag to the older versions
 # (macosx_12_0 -> 11_0, 10_x) but not a manylinux one, so Linux lists its tags. Blender 4.2 needs
@@ -85,8 +85,9 @@ def cached_wheel(directory, package, version):
 
 
 def fetch(platform, versions, wheels_dir, offline=False, log=print):
-    """Wheels for ``platform``: ``({package: Path}, [notes])``. A missing libigl wheel is a note
-    (the add-on falls back to the numpy/scipy kernels); a missing scipy is an error."""
+    """Wheels for ``platform``: ``({package: Path}, [notes])``. A missing libigl or cvxopt wheel
+    is a note (the add-on falls back to the numpy/scipy kernels, SuperLU); a missing scipy is an
+    error."""
     directory = wheels_dir / platform
     directory.mkdir(parents=True, exist_ok=True)
     tags = PLATFORMS[platform]

@@ -41,7 +41,7 @@ def linux_zip(tmp_path_factory):
         if any(h in str(err).lower() for h in OFFLINE_HINTS):
             pytest.skip(f"cannot download the wheels (offline?): {err}")
         raise
-    assert not notes, notes  # both scipy and libigl exist for linux-x64
+    assert not notes, notes  # scipy, libigl and cvxopt all exist for linux-x64
     (zip_path, wheels), = built
     return zip_path
 
@@ -69,7 +69,7 @@ def test_generated_manifest_keys_and_refuses_hand_written(tmp_path):
 
 def test_pins_follow_the_requirements():
     pins = build_extension.pins()
-    assert set(pins) == {"scipy", "libigl"} and pins["scipy"].startswith("1.14.")
+    assert set(pins) == {"scipy", "libigl", "cvxopt"} and pins["scipy"].startswith("1.14.")
 
 
 @needs_bpy
@@ -81,9 +81,9 @@ def test_zip_holds_the_addon_and_wheels_but_no_numpy_or_dev_files(linux_zip):
                      "operators/api.py", "operators/ops.py", "ui/__init__.py"):
         assert required in names
     wheels = sorted(n for n in names if n.endswith(".whl"))
-    assert [w.split("/")[0] for w in wheels] == ["wheels", "wheels"]
+    assert [w.split("/")[0] for w in wheels] == ["wheels"] * 3
     assert [os.path.basename(w).split("-")[:3] for w in wheels] == [
-        ["libigl", "2.6.3", "cp311"], ["scipy", "1.14.1", "cp311"]]
+        ["cvxopt", "1.3.3", "cp311"], ["libigl", "2.6.3", "cp311"], ["scipy", "1.14.1", "cp311"]]
     assert all("manylinux" in w for w in wheels)
     for n in names:
         top = n.split("/")[0]

@@ -9,7 +9,7 @@ import pytest
 import scipy.sparse as sp
 
 from plastic_deform.solver.backend import (BACKEND_ENV, PythonBackend, SingularMatrix,
-                                           get_backend, igl_import_error)
+                                           cholmod_import_error, get_backend, igl_import_error)
 from plastic_deform.solver.errors import MeshError
 from plastic_deform.solver.mesh import Topology, read_mesh, triangulate
 
@@ -278,7 +278,10 @@ def test_get_backend_names(monkeypatch):
     assert get_backend("python").name == "python"
     assert get_backend("igl").name == "igl"
     auto = get_backend("auto")
-    assert auto.name == "igl+superlu" and auto.factorization == "scipy"
+    if cholmod_import_error() is None:
+        assert auto.name == "igl+cholmod" and auto.factorization == "cholmod"
+    else:
+        assert auto.name == "igl+superlu" and auto.factorization == "scipy"
     monkeypatch.setenv(BACKEND_ENV, "python")
     assert get_backend().name == "python" and get_backend("igl").name == "igl"
     monkeypatch.setenv(BACKEND_ENV, "igl")
@@ -313,7 +316,7 @@ def test_same_deformation_on_both_paths(name, iters, monkeypatch):
     diag = bbox_diagonal(case.vertices)
     for backend in ("igl", "auto"):
         r = _solve(case, backend, max_iters=iters)
-        assert r.backend == {"igl": "igl", "auto": "igl+superlu"}[backend]
+        assert r.backend == get_backend(backend).name
         assert len(r.iterations) == len(ref.iterations)
         assert np.abs(r.vertices - ref.vertices).max() <= 1e-6 * diag, backend
 

@@ -1,7 +1,8 @@
-"""The nested-dissection ordering behind the SuperLU factorizations: a permutation, less fill
-than the natural order on a mesh-like graph, and exact solves through it."""
+"""The nested-dissection ordering behind the factorizations: a permutation, less fill than the
+natural order on a mesh-like graph, exact solves through it with SuperLU and CHOLMOD."""
 
 import numpy as np
+import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
@@ -38,3 +39,33 @@ def test_factor_solves_exactly_through_the_ordering():
     b = rng.standard_normal((K.shape[0], 3))
     x = PythonBackend().factor(K).solve(b)
     np.testing.assert_allclose(K @ x, b, atol=1e-10)
+
+
+# -- CHOLMOD (auto's factorization when cvxopt imports) ---------------------------------------
+
+cholmod = pytest.importorskip("cvxopt.cholmod", reason="cvxopt (CHOLMOD) is not installed")
+
+
+def test_cholmod_solves_like_superlu_and_reuses_the_pattern():
+    from plastic_deform.solver.backend import _cholmod_patterns, _CholmodFactor
+
+    K = grid_laplacian(30).tocsr()
+    b = np.random.default_rng(1).standard_normal((K.shape[0], 2))
+    f = _CholmodFactor(K)
+    assert f._superlu is None  # SPD: CHOLMOD did it
+    np.testing.assert_allclose(f.solve(b), PythonBackend().factor(K).solve(b), atol=1e-10)
+    np.testing.assert_allclose(f.solve(b[:, 0]), f.solve(b)[:, 0], atol=1e-14)
+    again = _CholmodFactor(2.0 * K)  # same pattern, other values: same template, new factor
+    assert _cholmod_patterns.get(K.tocsc()) is _cholmod_patterns.get((2.0 * K).tocsc())
+    np.testing.assert_allclose(again.solve(b), 0.5 * f.solve(b), atol=1e-10)
+    np.testing.assert_allclose(f.solve(b), PythonBackend().factor(K).solve(b), atol=1e-10)  # kept
+
+
+def test_cholmod_hands_indefinite_matrices_to_superlu():
+    from plastic_deform.solver.backend import _CholmodFactor
+
+    K = (grid_laplacian(20) - 3.37 * sp.identity(400)).tocsr()  # eigenvalues on both sides of 0
+    f = _CholmodFactor(K)
+    assert f._superlu is not None
+    b = np.ones(400)
+    np.testing.assert_allclose(K @ f.solve(b), b, atol=1e-9)

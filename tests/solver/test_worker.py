@@ -2,6 +2,7 @@
 process, hands errors back as the solver's own classes, cancels on request, keeps what the next
 solve on the same mesh can reuse, and dies with its parent's pipe."""
 
+import dataclasses
 import time
 
 import numpy as np
@@ -62,6 +63,25 @@ def test_reuse_in_this_process_is_exact():
     moved = dict(request, vertices=request["vertices"] * 1.01)  # another rest shape: rebuilt
     solve(reuse=reuse, **moved)
     assert reuse.builds["shell"] == 2 and reuse.hits["topology"] == 2
+
+
+@pytest.mark.parametrize("anchored", [True, False])
+def test_warm_start_from_a_kept_result_skips_the_first_equilibrium(anchored):
+    """A drag re-solve starts from the previous solve's equilibrium and factor (also when the
+    part floats and its placement is a rigid motion) and ends where a solve without them does."""
+    reuse, request = Reuse(), _problem(max_iters=30, lift=1.2)
+    if anchored:
+        request["fixed"] = np.array([20])
+    first = solve(reuse=reuse, **request)
+    drag = dict(request, targets=request["targets"] + [[0.02, 0.0, 0.0], [0.0, 0.0, 0.0]],
+                warm_start=first.plastic)
+    warm = solve(reuse=reuse, **drag)
+    assert warm.converged and warm.timings["kept_equilibrium_count"] == 1
+    assert warm.timings.get("newton_count", 0) < solve(**drag).timings["newton_count"]
+    diag = np.linalg.norm(np.ptp(request["vertices"], axis=0))  # both within the solver's stops
+    np.testing.assert_allclose(warm.vertices, solve(**drag).vertices, atol=1e-5 * diag)
+    other = dict(drag, warm_start=dataclasses.replace(first.plastic, vertices=first.vertices * 1.01))
+    assert "kept_equilibrium_count" not in solve(reuse=reuse, **other).timings  # not its shape
 
 
 def test_without_preview_no_vertices_are_sent(child):
