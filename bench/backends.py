@@ -9,7 +9,9 @@ Every (case, backend) runs in its own subprocess (``--worker``), so ``peak_memor
 ``factor`` and ``Factor.solve`` (measured by a thin wrapper around the backend), libigl call
 statistics (longest single call = longest GIL hold), the longest stall of a Python thread that
 ticks every millisecond during the solve (what a Blender UI timer would feel), and the max
-vertex difference against the python path in units of the bounding-box diagonal.
+vertex difference against the python path in units of the bounding-box diagonal. The cases of
+``CHILD_CASES`` are also solved on igl in a :class:`~plastic_deform.solver.worker.Child` process
+(``igl@child``), as the add-on solves, to measure the stall the UI process sees then.
 
 ``tube17k`` is this script's own GIL case: the arch case's open tube at 136 rings x 64
 segments = 17280 triangles (both end rings fixed, the middle ring lifted 0.3).
@@ -34,6 +36,7 @@ if str(ROOT) not in sys.path:
 DEFAULT_CASES = ("sphere", "squarespike", "bunny_grow", "cylinder", "tube17k")
 DEFAULT_ITERS = {"sphere": 5, "squarespike": 4, "bunny_grow": 2, "cylinder": 1, "tube17k": 1}
 GIL_LIMIT = 0.1  # seconds a libigl call may hold the GIL inside the iteration loop
+CHILD_CASES = ("tube17k",)  # also solved on igl in a child process, as the add-on does
 
 
 def tube17k():
@@ -141,37 +144,59 @@ def worker(case_name, backend_name, max_iters, vertices_out):
     from plastic_deform.solver import Settings, api
     from plastic_deform.solver.backend import get_backend
 
+    backend_name, _, host = backend_name.partition("@")
     case = load_case(case_name)
     timed = TimedBackend(get_backend(backend_name))
     api.get_backend = lambda name: timed  # the run's backend, wrapped (this process only)
     settings = Settings(**{**case.settings, "max_iters": max_iters, "backend": backend_name})
+    request = dict(vertices=case.vertices.copy(), triangles=case.triangles.copy(),
+                   landmarks=case.landmarks.copy(), targets=case.targets.copy(),
+                   fixed=case.fixed.copy(), settings=settings)
     with Ticker() as ticker:
         t0 = time.perf_counter()
-        result = api.solve(case.vertices.copy(), case.triangles.copy(), case.landmarks.copy(),
-                           case.targets.copy(), case.fixed.copy(), settings)
+        result = solve_in_child(request) if host == "child" else api.solve(**request)
         wall = time.perf_counter() - t0
     np.save(vertices_out, np.asarray(result.vertices, dtype=np.float64))
     n_iter = max([it.index for it in result.iterations] or [0])
     inner = timed._inner
     out = {
-        "case": case_name, "backend_requested": backend_name, "backend": result.backend,
+        "case": case_name, "backend_requested": backend_name + (f"@{host}" if host else ""),
+        "backend": result.backend + (" in a child process" if host else ""), "host": host or None,
         "n_vertices": int(len(case.vertices)), "n_triangles": int(len(case.triangles)),
         "max_iters": max_iters, "iterations": int(n_iter), "converged": bool(result.converged),
         "total_seconds": float(result.total_seconds), "wall_seconds": wall,
         "seconds_per_iteration": float(result.total_seconds) / n_iter if n_iter else None,
-        "peak_memory_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "peak_memory_mb": max(resource.getrusage(who).ru_maxrss for who in
+                              (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)) / 1024.0,
         "timings": dict(result.timings), "backend_calls": dict(timed.rec),
         "ui_stall_max_seconds": ticker.max_gap,
         "solver_path": os.path.dirname(api.__file__),
     }
     stats = getattr(inner, "stats", None)
-    if stats is not None:
+    if stats is not None and not host:
         name, longest = stats.longest_call()
         out["igl"] = {"version": inner.version, "factorization": inner.factorization,
                       "calls": stats["calls"], "llt": stats["llt"], "lu": stats["lu"],
                       "superlu_fallback": stats["superlu_fallback"],
                       "longest_call": name, "longest_call_seconds": longest}
     return out
+
+
+def solve_in_child(request):
+    """The solve as the add-on runs it: in a :class:`~plastic_deform.solver.worker.Child`, so
+    this process's ticker measures what Blender's UI would feel (igl calls hold the child's GIL)."""
+    from plastic_deform.solver.worker import Child
+
+    child = Child()
+    try:
+        for kind, payload, *_ in child.solve(request):
+            if kind == "done":
+                return payload
+            if kind == "error":
+                raise payload
+        raise RuntimeError("solver process ended unexpectedly")
+    finally:
+        child.close()
 
 
 # -------------------------------------------------------------------------------------------
@@ -237,8 +262,8 @@ def write_markdown(report, path):
         "# Solver paths side by side (`bench/backends.py`)", "",
         f"libigl {report.get('libigl_version')}, numpy {report['numpy']}, scipy {report['scipy']}; "
         f"{report['machine']}. `python` = numpy topology + SuperLU; `igl` = libigl everywhere "
-        "(Eigen SimplicialLLT / SparseLU through `min_quad_with_fixed`); `auto` = `igl+superlu` "
-        "(libigl topology, SuperLU factorizations). Iterations capped per case (`it`). "
+        "(Eigen SimplicialLLT / SparseLU through `min_quad_with_fixed`); `auto` = libigl topology "
+        "with CHOLMOD factorizations (`igl+cholmod`, SuperLU without cvxopt). Iterations capped per case (`it`). "
         "factor / solve = seconds inside `backend.factor` / `Factor.solve`; "
         "longest igl = longest single libigl call (holds the GIL); UI stall = longest gap of a "
         "1 ms Python ticker thread during the solve; dx = max vertex difference to the python "
@@ -350,7 +375,7 @@ def main(argv=None):
             iters = args.max_iters or DEFAULT_ITERS.get(case, 3)
             diag = bbox_diagonal(load_case(case).vertices)
             ref = None
-            for backend in backends:
+            for backend in backends + ["igl@child"] * (case in CHILD_CASES and "igl" in backends):
                 print(f"{case} / {backend} (max_iters {iters}) ...", file=sys.stderr, flush=True)
                 data, vout = run_one(case, backend, iters, tmp, args.timeout, snap)
                 if vout is not None:
@@ -377,6 +402,10 @@ def main(argv=None):
     report["gil"] = gil_summary(runs)
     report["auto_decision"] = decide(runs)
     report["geometry_ms"] = geometry_micro()
+    previous = args.out / "backends.json"
+    if previous.exists():  # the full solves are measured by hand (hours); keep them, dated
+        report.update({k: v for k, v in json.loads(previous.read_text()).items()
+                       if k in ("full_solves", "full_solves_note")})
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "backends.json").write_text(json.dumps(report, indent=1, default=float) + "\n")
     write_markdown(report, args.out / "backends.md")
@@ -436,12 +465,18 @@ def gil_summary(runs):
         if py:
             per["python"] = {"ui_stall_max_seconds": py[0]["ui_stall_max_seconds"],
                              "factor_max_seconds": py[0]["backend_calls"].get("factor_max_seconds")}
-        text = "; ".join(
-            f"`{b}`: longest libigl call {v['longest_call']} {v['longest_call_seconds']:.3f} s, "
-            f"UI stall {v['ui_stall_max_seconds']:.3f} s" if "longest_call" in v else
-            f"`{b}`: UI stall {v['ui_stall_max_seconds']:.3f} s (longest SuperLU factor "
-            f"{_f(v.get('factor_max_seconds'))} s, GIL released)"
-            for b, v in per.items())
+        per.update({r["backend"]: {"ui_stall_max_seconds": r["ui_stall_max_seconds"], "host": r["host"]}
+                    for r in runs if r.get("status") == "ok" and r.get("host") and r["case"] == big["case"]})
+
+        def describe(b, v):
+            stall = f"`{b}`: UI stall {v['ui_stall_max_seconds']:.3f} s"
+            if "longest_call" in v:
+                return f"{stall}, longest libigl call {v['longest_call']} {v['longest_call_seconds']:.3f} s"
+            if v.get("host"):
+                return f"{stall} in this process (as the add-on solves: every libigl call holds the child's GIL)"
+            return f"{stall} (longest SuperLU factor {_f(v.get('factor_max_seconds'))} s, GIL released)"
+
+        text = "; ".join(describe(b, v) for b, v in per.items())
         return {"case": big["case"], "n_triangles": big["n_triangles"], "per_backend": per,
                 "summary": f"{big['case']} ({big['n_triangles']} triangles): {text}. "
                            f"Limit inside the loop: {GIL_LIMIT} s."}
@@ -464,15 +499,24 @@ def decide(runs):
           f"{', '.join(r['case'] + ' (' + r['igl']['longest_call'] + ' ' + format(r['igl']['longest_call_seconds'], '.3f') + ' s)' for r in over) or 'no case'}. ")
     topo = {b: max((r["backend_calls"].get("topology_seconds", 0) for (c, bb), r in ok.items() if bb == b),
                    default=None) for b in ("python", "igl", "auto")}
+    auto = [r for (c, b), r in ok.items() if b == "auto"]
+    name = auto[0]["backend"] if auto else "igl+superlu"
+    auto_ratios = sorted(r["backend_calls"].get("factor_seconds", 0) / c["backend_calls"]["factor_seconds"]
+                         for r in auto if (c := ok.get((r["case"], "python")))
+                         and c["backend_calls"].get("factor_seconds"))
     if over:
-        s += ("So auto = igl+superlu: libigl topology (once per solve, outside the loop; the same "
+        s += (f"So auto = {name}: libigl topology (once per solve, outside the loop; the same "
               "arrays, longest topology build "
-              f"{_f(topo['auto'])} s vs numpy {_f(topo['python'])} s) and SciPy SuperLU for every "
-              "factorization inside the loop (it releases the GIL); auto then costs what the "
-              "python path costs. Eigen's simplicial Cholesky is at best comparable to SuperLU "
-              "(supernodal) and its solves are slower, so keeping SuperLU loses nothing.")
+              f"{_f(topo['auto'])} s vs numpy {_f(topo['python'])} s) and no libigl factorization. ")
     else:
-        s += "No libigl call exceeded the limit."
+        s += f"No libigl call exceeded the limit; auto = {name}. "
+    if name == "igl+cholmod" and auto_ratios:
+        s += (f"CHOLMOD (cvxopt) in our nested-dissection ordering: time inside factor(), auto / "
+              f"python (SuperLU) {auto_ratios[0]:.2f}-{auto_ratios[-1]:.2f}x (median "
+              f"{auto_ratios[len(auto_ratios) // 2]:.2f}x); it holds the GIL, so the add-on "
+              "solves in a child process (`igl in a child process` rows: the UI's stall).")
+    elif auto_ratios:
+        s += "SciPy SuperLU for every factorization inside the loop (it releases the GIL)."
     return s
 
 
