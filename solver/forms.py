@@ -72,28 +72,14 @@ def _normal_jacobians(a, b, c):
     return skew(c - b), skew(a - c), skew(b - a)
 
 
-def _triple_hessian(v):
-    """Hessian of v·((b-a) x (c-a)) w.r.t. (a, b, c) for fixed v: (m, 9, 9).
-
-    Blocks (a,b), (b,c), (c,a) are -[v]x and their transposes +[v]x; diagonal blocks vanish.
-    """
-    S = skew(v)
-    H = np.zeros((len(v), 3, 3, 3, 3))
-    for i in range(3):
-        j = (i + 1) % 3
-        H[:, i, :, j, :] = -S
-        H[:, j, :, i, :] = S
-    return H.reshape(len(v), 9, 9)
-
-
 class SecondForm:
     """Mid-edge scalars II_e of the current mesh and their derivatives on the flap stencil.
 
-    ``grad`` (m, 3, 12) and ``hess`` (m, 3, 12, 12) are w.r.t. the local stencil
-    ``(x0, x1, x2, o_e)`` of each edge e; boundary edges have zero ``o_e`` derivatives.
+    ``grad`` (m, 3, 12) is w.r.t. the local stencil ``(x0, x1, x2, o_e)`` of each edge e;
+    boundary edges have zero ``o_e`` derivatives. :meth:`hessian` sums weighted Hessians.
     """
 
-    def __init__(self, x, faces, opposite, with_hessian=True):
+    def __init__(self, x, faces, opposite):
         m = len(faces)
         boundary = opposite < 0
         p = x[faces]                                     # (m, 3, 3)
@@ -102,7 +88,7 @@ class SecondForm:
         dNt = _normal_jacobians(p[:, 0], p[:, 1], p[:, 2])
         self.II = np.zeros((m, 3))
         self.grad = np.zeros((m, 3, 12))
-        self.hess = np.zeros((m, 3, 12, 12)) if with_hessian else None
+        self._edges = []                                 # what hessian() needs, per edge
         for e in range(3):
             e1, e2 = (e + 1) % 3, (e + 2) % 3
             a, b, c = p[:, e2], p[:, e1], o[:, e]        # neighbor face, same orientation
@@ -127,26 +113,40 @@ class SecondForm:
             v = (q - n * nq[:, None]) / length[:, None]  # dII/dm
             Jq = np.kron(_Q_COEF[e], np.eye(3))          # (3, 12)
             self.grad[:, e] = n @ Jq + np.einsum("mk,mkj->mj", v, Jm)
-            if not with_hessian:
-                continue
-            P = (np.eye(3) - n[:, :, None] * n[:, None, :]) / length[:, None, None]
+            self._edges.append((q, n, nq, length, v, Jm, inner))
+
+    def hessian(self, weights):
+        """Σ_e w_e ∇²II_e for per-edge weights (m, 3), on the flap stencil
+        ``(x0, x1, x2, o0, o1, o2)``: (m, 18, 18).
+
+        Per edge, ∇²II = Jqᵀ P Jm + Jmᵀ P Jq + Jmᵀ Hm Jm + v·∇²m. It is built as A + Aᵀ with
+        A = Jqᵀ P Jm + ½ Jmᵀ Hm Jm + (one of each ±[v]x pair), weighted before the products:
+        the Newton step's assembly time is mostly this function."""
+        m = len(weights)
+        A = np.zeros((m, 18, 18))
+        rows = A.reshape(m, 6, 3, 18)
+        blocks = A.reshape(m, 6, 3, 6, 3)
+        eye = np.eye(3)
+        for e, (q, n, nq, length, v, Jm, inner) in enumerate(self._edges):
+            e1, e2, o = (e + 1) % 3, (e + 2) % 3, 3 + e      # o: slot of the opposite vertex
+            w = weights[:, e]
+            J = np.zeros((m, 3, 18))                          # Jm on the flap stencil
+            J[:, :, :9], J[:, :, 3 * o:3 * o + 3] = Jm[:, :, :9], Jm[:, :, 9:]
+            nn = n[:, :, None] * n[:, None, :]
+            P = (eye - nn) * (w / length)[:, None, None]
             Hm = (-(q[:, :, None] * n[:, None, :] + n[:, :, None] * q[:, None, :])
-                  - nq[:, None, None] * np.eye(3)
-                  + 3 * nq[:, None, None] * n[:, :, None] * n[:, None, :]) / length[:, None, None] ** 2
-            # Jqᵀ (P Jm) with Jq = kron(q coefficients, I3): a scaled copy per stencil vertex.
-            PJm = P @ Jm
-            cross_term = (_Q_COEF[e][None, :, None, None] * PJm[:, None]).reshape(m, 12, 12)
-            H = cross_term + cross_term.transpose(0, 2, 1)
-            H += np.swapaxes(Jm, 1, 2) @ (Hm @ Jm)
-            # v·∇²N terms: own face on (x0, x1, x2), neighbor on (x_{e+2}, x_{e+1}, o_e)
-            H[:, :9, :9] += _triple_hessian(v)
-            Hu = _triple_hessian(v * inner[:, None]).reshape(m, 3, 3, 3, 3)
-            idx = [e2, e1, 3]
-            H4 = H.reshape(m, 4, 3, 4, 3)
-            for r in range(3):
-                for s in range(3):
-                    H4[:, idx[r], :, idx[s], :] += Hu[:, r, :, s, :]
-            self.hess[:, e] = H4.reshape(m, 12, 12)
+                  - nq[:, None, None] * eye + 3 * nq[:, None, None] * nn) * (0.5 * w / length ** 2)[:, None, None]
+            A += np.swapaxes(J, 1, 2) @ (Hm @ J)
+            PJ = P @ J
+            for k in range(3):                                # Jq = kron(q coefficients, I3)
+                rows[:, k] += _Q_COEF[e, k] * PJ
+            # v·∇²N: -[v]x on the edges (a, b), (b, c), (c, a) of the own face (x0, x1, x2)
+            # and of the neighbor (x_{e+2}, x_{e+1}, o_e); +[v]x on the transposes comes with Aᵀ.
+            S = skew(w[:, None] * v)
+            Su = S * inner[:, None, None]
+            for i, j, block in ((0, 1, S), (1, 2, S), (2, 0, S), (e2, e1, Su), (e1, o, Su), (o, e2, Su)):
+                blocks[:, i, :, j, :] -= block
+        return A + A.transpose(0, 2, 1)
 
     @property
     def b(self):

@@ -151,13 +151,13 @@ class Shell:
 
     def energy(self, x, plastic):
         alpha, _ = first_form(x, self.faces)
-        second = SecondForm(x, self.faces, self.opposite, with_hessian=False)
+        second = SecondForm(x, self.faces, self.opposite)
         return self.material.evaluate(alpha, second.II, plastic.abar, plastic.bbar, order=0).W.sum()
 
     def derivatives(self, x, plastic, hessian=True, project=False, mixed=False):
         """Energy, reduced gradient, reduced K (optionally PSD-projected per element), and B."""
         alpha, Ja = first_form(x, self.faces)
-        second = SecondForm(x, self.faces, self.opposite, with_hessian=hessian)
+        second = SecondForm(x, self.faces, self.opposite)
         mat = self.material.evaluate(alpha, second.II, plastic.abar, plastic.bbar, order=2 if hessian else 1)
         m = len(self.faces)
         JII = self._II_jacobian(second)
@@ -171,10 +171,7 @@ class Shell:
         if hessian:
             K = np.zeros((m, 18, 18))
             K[:, :9, :9] = np.swapaxes(Ja, 1, 2) @ (mat.H_alpha @ Ja) + first_form_hessian(mat.g_alpha)
-            K += np.swapaxes(JII, 1, 2) @ (mat.H_II @ JII)
-            for e in range(3):
-                s = self._II_slots[e]
-                K[:, s[:, None], s] += mat.g_II[:, e, None, None] * second.hess[:, e]
+            K += np.swapaxes(JII, 1, 2) @ (mat.H_II @ JII) + second.hessian(mat.g_II)
             if project:
                 K = _psd_project(K)
             K = self._rotate_local(K, (0, 1))

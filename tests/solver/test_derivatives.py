@@ -4,7 +4,7 @@ boundary and random non-zero plasticity."""
 import numpy as np
 import pytest
 
-from plastic_deform.solver.forms import SecondForm, first_form, first_form_hessian
+from plastic_deform.solver.forms import SecondForm, first_form, first_form_hessian, stencil_slots
 from plastic_deform.solver.linalg import left_jacobian, rodrigues
 from plastic_deform.solver.plasticity import PlasticForms, RestGeometry, identity_plasticity
 from plastic_deform.solver.shell import Dofs, Shell
@@ -87,12 +87,18 @@ def test_second_form_matches_eq12_and_derivatives(mesh):
                 for k, v in enumerate(verts):
                     if v >= 0:
                         xx[v] = y[k]
-                return getattr(SecondForm(xx, F, topo.opposite, with_hessian=False), what)[t, e]
+                return getattr(SecondForm(xx, F, topo.opposite), what)[t, e]
             loc = np.array([x[v] if v >= 0 else np.zeros(3) for v in verts])
             np.testing.assert_allclose(central(lambda y: local(y, "II"), loc), sf.grad[t, e], atol=1e-7)
             fdH = central(lambda y: local(y, "grad"), loc)
             mask = np.repeat([v >= 0 for v in verts], 3)
-            np.testing.assert_allclose(fdH[np.ix_(mask, mask)], sf.hess[t, e][np.ix_(mask, mask)], atol=1e-6)
+            only_e = np.zeros((len(F), 3))
+            only_e[t, e] = 1.0
+            H = sf.hessian(only_e)[t][np.ix_(stencil_slots(e), stencil_slots(e))]
+            np.testing.assert_allclose(fdH[np.ix_(mask, mask)], H[np.ix_(mask, mask)], atol=1e-6)
+    w = np.random.default_rng(5).standard_normal((len(F), 3))  # weighted sum = sum of the parts
+    parts = sum(sf.hessian(w * np.eye(3)[e]) for e in range(3))
+    np.testing.assert_allclose(sf.hessian(w), parts, atol=1e-12)
 
 
 def test_plastic_forms_derivatives(mesh, plastic_p):
