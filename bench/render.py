@@ -3,6 +3,7 @@
     .venv/bin/python bench/render.py                          # every case with a <case>.json
     .venv/bin/python bench/render.py --cases beetle,gingerman --size 320 --samples 16
     .venv/bin/python bench/render.py --cases cylinder --compute-missing   # re-run missing peers
+    .venv/bin/python bench/render.py --cases cylinder --compute-missing arap,laplacian
 
 Panels, left to right: rest | ours | arap | laplacian | shapeop | elastic, each labelled with the
 method and its landmark max error (diag 100) and dH p99 from ``<case>.json``. The deformed
@@ -14,7 +15,8 @@ the JSON (one solve, not the sweep) and saves its vertices (ours is never re-sol
 Rendering: the ``bpy`` module headless, Cycles on the CPU (``tools/demo.py``'s ``setup_render``:
 low samples, OpenImageDenoise when built in), one orthographic camera per case framing all
 panels' shapes together, so the panels share the scale. Yellow dots mark the landmark targets
-(at most 60 of them, evenly subsampled), blue dots the fixed vertices (at most 60). Labels are
+(at most 60 of them, evenly subsampled), blue dots the fixed vertices (at most 60); the faces carry a
+checker of the rest positions (``checker_colors``) so in-plane stretch and twist show. Labels are
 drawn with Pillow.
 """
 
@@ -54,6 +56,8 @@ VIEWS = {
     "armadillo": ((0.3, 0.2, 1.0), (0, 1, 0)),
 }
 DEFAULT_VIEW = ((0.5, 0.4, 1.0), (0, 1, 0))
+# Checker cell size per case (rest coordinates); default 1/12 of the bounding-box diagonal.
+CHECKER = {"checkerboard": 0.1, "squarespike": 0.1}
 
 
 def _import_demo():
@@ -86,6 +90,7 @@ def _summary(data, method):
 def compute_missing(case, data, results, methods):
     """Re-run each missing peer of ``methods`` once with its best recorded config; save it."""
     from bench import peers
+    from bench.run import quality
 
     for m in methods:
         if m in ("rest", "ours") or vertices_file(results, case.name, m).is_file():
@@ -96,8 +101,20 @@ def compute_missing(case, data, results, methods):
         t = time.perf_counter()
         r = peers.run_peer(m, case, p["config"])
         np.save(vertices_file(results, case.name, m), r.vertices)
+        p99 = quality(case, r.vertices)["metrics"]["curvature_change"]["p99"]
         print(f"  {case.name}/{m}: recomputed best config {p['config']} in "
-              f"{time.perf_counter() - t:.1f} s", file=sys.stderr)
+              f"{time.perf_counter() - t:.1f} s, dH p99 {p99:.4g} (recorded "
+              f"{_summary(data, m)[1]:.4g})", file=sys.stderr)
+
+
+def checker_colors(name, V, F):
+    """(m, 4) RGBA per face: a 3D checker on the rest positions (cell = ``CHECKER[name]`` or
+    1/12 of the bounding-box diagonal), so in-plane stretch and twist show in every panel."""
+    cell = CHECKER.get(name) or np.linalg.norm(np.ptp(V, axis=0)) / 12.0
+    c = V[F].mean(1)
+    parity = np.floor((c - V.min(0)) / cell + 1e-6).astype(np.int64).sum(1) % 2
+    light, dark = np.array([0.88, 0.88, 0.9, 1.0]), np.array([0.16, 0.27, 0.6, 1.0])
+    return np.where(parity[:, None] == 0, light, dark)
 
 
 def _camera_frame(direction, up):
@@ -175,7 +192,10 @@ def render_case(case, shapes, out_png, labels, size=320, samples=16, threads=0):
 
     obj = demo.new_object("shape", V0, F.tolist())
     demo.shade_smooth(obj)
-    obj.data.materials.append(demo.material("surface", (0.55, 0.62, 0.75), roughness=0.45))
+    attr = obj.data.attributes.new("bench_checker", 'FLOAT_COLOR', 'FACE')
+    attr.data.foreach_set("color", checker_colors(case.name, V0, F).ravel())
+    obj.data.materials.append(demo.material("surface", (0.55, 0.62, 0.75), roughness=0.45,
+                                            attribute="bench_checker"))
     r = 0.012 * 2 * half
     yellow = demo.material("target", (1.0, 0.8, 0.0), emission=2.0)
     blue = demo.material("fixed", (0.1, 0.3, 1.0), emission=1.0)
@@ -218,8 +238,9 @@ def _fmt(v):
 
 
 def render(name, results=RESULTS, out=None, size=320, samples=16, methods=METHODS,
-           compute=False, threads=0):
-    """Render case ``name`` from the files in ``results``; returns the PNG path."""
+           compute=(), threads=0):
+    """Render case ``name`` from the files in ``results``; returns the PNG path. ``compute``:
+    peers to re-run first (best recorded config) when their vertices file is missing."""
     from bench.cases import get_case
 
     results = Path(results)
@@ -227,7 +248,7 @@ def render(name, results=RESULTS, out=None, size=320, samples=16, methods=METHOD
     jp = results / f"{name}.json"
     data = json.loads(jp.read_text()) if jp.is_file() else None
     if compute:
-        compute_missing(case, data, results, methods)
+        compute_missing(case, data, results, [m for m in methods if m in compute])
     shapes, labels = {}, {}
     for m in methods:
         if m == "rest":
@@ -258,8 +279,9 @@ def main(argv=None):
     p.add_argument("--samples", type=int, default=16, help="Cycles samples per panel")
     p.add_argument("--threads", type=int, default=0, help="render threads (0: all cores)")
     p.add_argument("--methods", default=",".join(METHODS), help="panels, in order")
-    p.add_argument("--compute-missing", action="store_true",
-                   help="re-run missing peers once with their best recorded config")
+    p.add_argument("--compute-missing", nargs="?", const=",".join(METHODS[2:]), default="",
+                   metavar="M1,M2", help="re-run missing peers (all, or the listed ones) once "
+                   "with their best recorded config")
     args = p.parse_args(argv)
     if args.cases:
         names = [c.strip() for c in args.cases.split(",") if c.strip()]
@@ -268,8 +290,9 @@ def main(argv=None):
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     for name in names:
         t = time.perf_counter()
+        compute = [m.strip() for m in args.compute_missing.split(",") if m.strip()]
         png = render(name, args.results, args.out, args.size, args.samples, methods,
-                     args.compute_missing, args.threads)
+                     compute, args.threads)
         print(f"{png} ({time.perf_counter() - t:.1f} s)", file=sys.stderr)
     return 0
 
