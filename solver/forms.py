@@ -120,32 +120,41 @@ class SecondForm:
         ``(x0, x1, x2, o0, o1, o2)``: (m, 18, 18).
 
         Per edge, ∇²II = Jqᵀ P Jm + Jmᵀ P Jq + Jmᵀ Hm Jm + v·∇²m. It is built as A + Aᵀ with
-        A = Jqᵀ P Jm + ½ Jmᵀ Hm Jm + (one of each ±[v]x pair), weighted before the products:
-        the Newton step's assembly time is mostly this function."""
+        A = Σ_e (½ Jmᵀ Hm Jm + Jqᵀ P Jm) + one of each ±[v]x pair, weighted before the products
+        and with few passes over (m, 18, 18) arrays: the Newton step's assembly is mostly this."""
         m = len(weights)
-        A = np.zeros((m, 18, 18))
-        rows = A.reshape(m, 6, 3, 18)
-        blocks = A.reshape(m, 6, 3, 6, 3)
         eye = np.eye(3)
+        J = np.zeros((m, 3, 3, 18))                          # Jm of every edge on the flap stencil
+        HJ = np.empty((m, 3, 3, 18))
+        PJ = np.zeros((m, 3, 3, 18))                         # Σ_e coef_ek P_e J_e, row block k
+        S = np.zeros((m, 3, 3))                              # Σ_e [w_e v_e]x
+        Su = []
         for e, (q, n, nq, length, v, Jm, inner) in enumerate(self._edges):
-            e1, e2, o = (e + 1) % 3, (e + 2) % 3, 3 + e      # o: slot of the opposite vertex
+            o = 3 + e                                        # slot of the opposite vertex
             w = weights[:, e]
-            J = np.zeros((m, 3, 18))                          # Jm on the flap stencil
-            J[:, :, :9], J[:, :, 3 * o:3 * o + 3] = Jm[:, :, :9], Jm[:, :, 9:]
+            J[:, e, :, :9], J[:, e, :, 3 * o:3 * o + 3] = Jm[:, :, :9], Jm[:, :, 9:]
             nn = n[:, :, None] * n[:, None, :]
             P = (eye - nn) * (w / length)[:, None, None]
             Hm = (-(q[:, :, None] * n[:, None, :] + n[:, :, None] * q[:, None, :])
                   - nq[:, None, None] * eye + 3 * nq[:, None, None] * nn) * (0.5 * w / length ** 2)[:, None, None]
-            A += np.swapaxes(J, 1, 2) @ (Hm @ J)
-            PJ = P @ J
-            for k in range(3):                                # Jq = kron(q coefficients, I3)
-                rows[:, k] += _Q_COEF[e, k] * PJ
-            # v·∇²N: -[v]x on the edges (a, b), (b, c), (c, a) of the own face (x0, x1, x2)
-            # and of the neighbor (x_{e+2}, x_{e+1}, o_e); +[v]x on the transposes comes with Aᵀ.
-            S = skew(w[:, None] * v)
-            Su = S * inner[:, None, None]
-            for i, j, block in ((0, 1, S), (1, 2, S), (2, 0, S), (e2, e1, Su), (e1, o, Su), (o, e2, Su)):
-                blocks[:, i, :, j, :] -= block
+            HJ[:, e] = Hm @ J[:, e]
+            PJe = P @ J[:, e]
+            for k in range(3):                               # Jq = kron(q coefficients, I3)
+                PJ[:, k] += _Q_COEF[e, k] * PJe
+            Se = skew(w[:, None] * v)
+            S += Se
+            Su.append(Se * inner[:, None, None])
+        A = np.swapaxes(J.reshape(m, 9, 18), 1, 2) @ HJ.reshape(m, 9, 18)
+        A[:, :9] += PJ.reshape(m, 9, 18)
+        # v·∇²N: -[v]x on the edges (a, b), (b, c), (c, a) of the own face (x0, x1, x2) and of
+        # each neighbor (x_{e+2}, x_{e+1}, o_e); +[v]x on the transposes comes with Aᵀ. The
+        # neighbor's (x_{e+2}, x_{e+1}) block is the own face's (x_{e+1}, x_{e+2}) transposed.
+        blocks = A.reshape(m, 6, 3, 6, 3)
+        for e in range(3):
+            e1, e2, o = (e + 1) % 3, (e + 2) % 3, 3 + e
+            blocks[:, e1, :, e2, :] += Su[e] - S
+            blocks[:, e1, :, o, :] -= Su[e]
+            blocks[:, e2, :, o, :] += Su[e]                  # -Su on (o, e2), transposed
         return A + A.transpose(0, 2, 1)
 
     @property
