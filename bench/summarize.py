@@ -226,6 +226,8 @@ def peer_markdown(results):
                         if v.get("notes")})
         notes += [f"{m} {r.get('status')}: {r.get('error') or ''}" for m, r in _methods(d)
                   if r.get("status") != "ok"]
+        if d.get("note"):                       # what was (not) run, written with the result
+            notes.append(d["note"])
         lines += [""] + [f"- note: {n}" for n in notes] if notes else []
     return lines
 
