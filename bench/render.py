@@ -88,7 +88,9 @@ def _summary(data, method):
 
 
 def compute_missing(case, data, results, methods):
-    """Re-run each missing peer of ``methods`` once with its best recorded config; save it."""
+    """Re-run each missing peer of ``methods`` once with its best recorded config; save it.
+    Writes ``<case>.<method>.rerun.json`` (config, seconds, dH p99 of the re-run) next to it, so
+    the panel can say when the re-run differs from the recorded sweep."""
     from bench import peers
     from bench.run import quality
 
@@ -101,7 +103,11 @@ def compute_missing(case, data, results, methods):
         t = time.perf_counter()
         r = peers.run_peer(m, case, p["config"])
         np.save(vertices_file(results, case.name, m), r.vertices)
-        p99 = quality(case, r.vertices)["metrics"]["curvature_change"]["p99"]
+        q = quality(case, r.vertices)
+        p99 = q["metrics"]["curvature_change"]["p99"]
+        rerun = {"config": p["config"], "seconds": time.perf_counter() - t, "dH_p99": p99,
+                 "landmark_error_max": q["landmark_error_diag100"]["max"]}
+        (Path(results) / f"{case.name}.{m}.rerun.json").write_text(json.dumps(rerun, indent=1))
         print(f"  {case.name}/{m}: recomputed best config {p['config']} in "
               f"{time.perf_counter() - t:.1f} s, dH p99 {p99:.4g} (recorded "
               f"{_summary(data, m)[1]:.4g})", file=sys.stderr)
@@ -263,6 +269,12 @@ def render(name, results=RESULTS, out=None, size=320, samples=16, methods=METHOD
         shapes[m] = x
         lm, p99 = _summary(data, m)
         labels[m] = (m, f"lm {_fmt(lm)}  dH p99 {_fmt(p99)}")
+        rr = Path(results) / f"{name}.{m}.rerun.json"
+        if x is not None and rr.is_file():       # the picture is a re-run: say so if it differs
+            r = json.loads(rr.read_text())
+            if p99 is None or abs(r["dH_p99"] - p99) > 0.01 * abs(p99):
+                labels[m] = (f"{m} (re-run: lm {_fmt(r['landmark_error_max'])} "
+                             f"dH p99 {_fmt(r['dH_p99'])})", labels[m][1] + " recorded")
     out = Path(out) if out else results / "renders"
     return render_case(case, shapes, out / f"{name}.png", labels, size=size, samples=samples,
                        threads=threads)
