@@ -324,6 +324,14 @@ def bunny_picks(V, F):
 # -------------------------------------------------------------------------------------------
 
 _BS_PAPER = {"cylinder": "cylinder", "cactus": "cactus", "bar": "twist bar", "plane": None}
+# The paper sets α and β per example (Table 1). The cactus's two arms carry no landmark: with
+# β = 0 and the near-pure smoothness damping, the stretch gradient that bends the trunk is carried
+# linearly into them (one arm grown to 4-9x its area, the other crushed to 2-7%), the trial
+# equilibria fail on the crushed triangles and the solve stalls at landmark error 1.24. A small
+# bias (the paper's β term, Sec. 4.2: it "prevents excessively large plastic deformations") and
+# L2-dominated damping (steps stay local to where the landmarks pull) keep the arms near their
+# size: error 0.11 in 17 iterations, no flips. Either change alone still stalls (~1.2 / 0.7).
+_BS_SETTINGS = {"cactus": {"beta": 1e-4, "damping_l2": 1e4}}
 
 
 def _botsch_sorkine(name):
@@ -337,7 +345,8 @@ def _botsch_sorkine(name):
     row = _BS_PAPER[name]
     return Case(
         name=name, vertices=V, triangles=F, landmarks=landmarks, targets=targets, fixed=fixed,
-        settings={}, ground_truth=None, paper_row=dict(PAPER_TABLE1[row]) if row else None,
+        settings=dict(_BS_SETTINGS.get(name, {})), ground_truth=None,
+        paper_row=dict(PAPER_TABLE1[row]) if row else None,
         description=(f"Botsch-Sorkine 2008 benchmark {name}.off: fixed = .sel status 0 "
                      f"({len(fixed)}), landmarks = status 2 ({len(landmarks)}) moved by the .def "
                      f"4x4 transform; free = status 1 ({int((status == 1).sum())})."),

@@ -43,13 +43,7 @@ def test_fig17c_one_landmark_grows_the_bunny_uniformly():
 
 
 @needs_meshes
-@pytest.mark.parametrize("name", [
-    "cylinder", "bar",
-    # Known miss (issue 2 note): the cactus stalls at landmark error ~1.2 (diag 100) — trial
-    # equilibria of the bent arm fail and the steps shrink. Not strict: the day it converges,
-    # the test reports XPASS and the mark should go.
-    pytest.param("cactus", marks=pytest.mark.xfail(reason="stalls at landmark error ~1.2", strict=False)),
-])
+@pytest.mark.parametrize("name", ["cylinder", "bar", "cactus"])  # cactus: its settings in bench/cases.py
 def test_botsch_sorkine_cases_converge_onto_their_handles(name):
     case = C.get_case(name)
     r = run(case)
