@@ -144,8 +144,11 @@ class _CholmodFactor:
     def __init__(self, K):
         from cvxopt import cholmod, matrix
 
-        K = sp.csc_matrix(K, copy=True)
-        K.sort_indices()
+        if sp.isspmatrix_csr(K):  # symmetric: its CSR arrays are the CSC arrays of K (no copy)
+            K = sp.csc_matrix((K.data, K.indices, K.indptr), shape=K.shape)
+        K = sp.csc_matrix(K)
+        if not K.has_sorted_indices:
+            K = K.sorted_indices()
         pattern = _cholmod_patterns.get(K)
         self._superlu = None
         with pattern.lock:

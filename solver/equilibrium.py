@@ -226,10 +226,15 @@ class Equilibrium:
             x, project = x_new, step < 1.0
         result = EquilibriumResult(x, converged, it)
         if need_sensitivity and converged:
-            # The sensitivity solve needs the exact K: the factor of the last Newton step is, to
-            # within that negligible step; after a projected step, factor the exact K anew.
-            result.derivs = self._derivatives(x, plastic, hessian=factor is None, mixed=True)
-            result.factor = factor or self._factor(result.derivs["K"])
+            # The sensitivity solve needs the exact K and B at x̃: those of the last Newton step
+            # are, to within that negligible step; after a projected step, assemble them anew.
+            if factor is not None:
+                t0 = time.perf_counter()
+                result.derivs, result.factor = {"B": d["mixed"]()}, factor
+                self.timings.add("assembly", t0)
+            else:
+                result.derivs = self._derivatives(x, plastic, hessian=True, mixed=True)
+                result.factor = self._factor(result.derivs["K"])
         return result
 
     def _direction(self, x, plastic, d, projected):

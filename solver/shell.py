@@ -155,7 +155,8 @@ class Shell:
         return self.material.evaluate(alpha, second.II, plastic.abar, plastic.bbar, order=0).W.sum()
 
     def derivatives(self, x, plastic, hessian=True, project=False, mixed=False):
-        """Energy, reduced gradient, reduced K (optionally PSD-projected per element), and B."""
+        """Energy, reduced gradient, reduced K (optionally PSD-projected per element), and B
+        (``mixed``; ``out["mixed"]()`` computes it afterwards from the same pieces)."""
         alpha, Ja = first_form(x, self.faces)
         second = SecondForm(x, self.faces, self.opposite)
         mat = self.material.evaluate(alpha, second.II, plastic.abar, plastic.bbar, order=2 if hessian else 1)
@@ -176,7 +177,8 @@ class Shell:
                 K = _psd_project(K)
             K = self._rotate_local(K, (0, 1))
             out["K"] = self.K_pattern.assemble(K.reshape(m, -1).ravel())
-        if mixed:
+
+        def mixed_derivative():
             dga_da, dgb_da, dgb_db = mat.mixed()
             da = mat_to_sym(plastic.dabar)                     # (m, 15, 3)
             db = mat_to_sym(plastic.dbbar)
@@ -186,5 +188,9 @@ class Shell:
             Bl[:, :9] = np.swapaxes(Ja, 1, 2) @ dga
             Bl += np.swapaxes(JII, 1, 2) @ dgb
             Bl = self._rotate_local(Bl, (0,))
-            out["B"] = self.B_pattern.assemble(Bl.reshape(m, -1).ravel())
+            return self.B_pattern.assemble(Bl.reshape(m, -1).ravel())
+
+        if mixed:
+            out["B"] = mixed_derivative()
+        out["mixed"] = mixed_derivative   # B at this x later, from this evaluation's pieces
         return out
