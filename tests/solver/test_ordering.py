@@ -6,7 +6,7 @@ import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from plastic_deform.solver.backend import PythonBackend, nested_dissection
+from plastic_deform.solver.backend import PythonBackend, cholmod_import_error, nested_dissection
 
 
 def grid_laplacian(n):
@@ -43,9 +43,11 @@ def test_factor_solves_exactly_through_the_ordering():
 
 # -- CHOLMOD (auto's factorization when cvxopt imports) ---------------------------------------
 
-cholmod = pytest.importorskip("cvxopt.cholmod", reason="cvxopt (CHOLMOD) is not installed")
+needs_cholmod = pytest.mark.skipif(cholmod_import_error() is not None,
+                                   reason=str(cholmod_import_error()))
 
 
+@needs_cholmod
 def test_cholmod_solves_like_superlu_and_reuses_the_pattern():
     from plastic_deform.solver.backend import _cholmod_patterns, _CholmodFactor
 
@@ -61,6 +63,7 @@ def test_cholmod_solves_like_superlu_and_reuses_the_pattern():
     np.testing.assert_allclose(f.solve(b), PythonBackend().factor(K).solve(b), atol=1e-10)  # kept
 
 
+@needs_cholmod
 def test_cholmod_hands_indefinite_matrices_to_superlu():
     from plastic_deform.solver.backend import _CholmodFactor
 
