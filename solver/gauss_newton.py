@@ -6,10 +6,13 @@
 pin. Landmark weights are normalized to sum 1; L and D are area-weighted (``laplacian.py``).
 
 Each iteration solves the Levenberg–Marquardt system ``(JᵀJ + μ D_μ) z = −Jᵀ r`` by preconditioned
-CG. The landmark Jacobian ``G = −C K⁻¹ B`` is never formed: each CG product costs two solves with
-the factor of K, and ``A + μ D_μ`` (A = αLᵀL + βD) preconditions, so CG needs at most
-rank(G) + 1 products. A trial step runs an equilibrium solve warm-started from the linear
-predictor ``x̃ − K⁻¹ B z``; μ adapts to the ratio of actual to predicted decrease.
+CG, with ``A + μ D_μ`` (A = αLᵀL + βD) as preconditioner, so CG needs at most rank(G) + 1
+products. With many landmarks the landmark Jacobian ``G = −C K⁻¹ B`` is never formed: each CG
+product costs two solves with the factor of K. With few, G (3k rows) is formed by one solve with
+3k right-hand sides; products are then matvecs, and Woodbury on the preconditioner inverts
+``JᵀJ + A + μ D_μ`` nearly exactly, so CG stops after a product or two. A trial step runs an
+equilibrium solve warm-started from the linear predictor ``x̃ − K⁻¹ B z``; μ adapts to the ratio
+of actual to predicted decrease.
 """
 
 import copy
@@ -19,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.linalg import cho_factor, cho_solve
 
 from .backend import SingularMatrix
 from .equilibrium import Equilibrium
@@ -82,9 +86,12 @@ class _SplitFactor:
         self.rotation = backend.factor(P[self.t][:, self.t])
 
     def solve(self, b):
+        """P⁻¹ b for b (6m,) or (6m, c)."""
         out = np.empty_like(b)
         out[self.s] = self.stretch.solve(b[self.s])
-        out.reshape(-1, 6)[:, 3:] = self.rotation.solve(b.reshape(-1, 6)[:, 3:])
+        m = len(self.t)
+        theta = b.reshape(m, 6, -1)[:, 3:]                       # (m, 3, c): 3c right-hand sides
+        out.reshape(m, 6, -1)[:, 3:] = self.rotation.solve(theta.reshape(m, -1)).reshape(theta.shape)
         return out
 
 
@@ -136,6 +143,11 @@ def _pcg(H, b, precond, tol, max_iters, cancel):
 class GaussNewton:
     """The outer Levenberg–Marquardt / Gauss-Newton loop over (p, rigid motions)."""
 
+    #: Landmark rows (3 per landmark) up to which a step may form J explicitly (see the module
+    #: docstring). It does once the last implicit step took more CG products than J has rows:
+    #: forming J costs a K solve and a preconditioner solve per row, each product two K solves.
+    explicit_rows = 48
+
     def __init__(self, problem, settings, backend, timings, reuse):
         self.pb, self.settings, self.backend, self.timings = problem, settings, backend, timings
         rest = problem.shell.rest
@@ -147,6 +159,7 @@ class GaussNewton:
         # The last solve's final equilibrium (with its factor and B): a warm start from that
         # solve's result begins exactly there, so its first Newton solve is skipped.
         self._last = reuse.get("final", (problem.shell_key, backend.name), dict)
+        self._implicit_cg = 0                 # CG products of the last implicit step
 
     def _metric(self):
         """Plastic Laplacian L, bias weights D, LᵀL and the damping metric M."""
@@ -232,15 +245,27 @@ class GaussNewton:
         """u ↦ J_ℓᵀ u = [−Bᵀ K⁻¹ Cqᵀ u ; Jrᵀ u] (one adjoint solve)."""
         return lambda u: np.concatenate([-(state.B.T @ state.factor.solve(Cq.T @ u)), Jr.T @ u])
 
-    def gradient(self, state, residual, operators=None):
+    def gradient(self, state, residual, J_lT=None):
         """Jᵀ r = ½ ∇Φ over (p, rigid DoFs), with the implicit-function Jacobian dx̃/dp = −K⁻¹B."""
         s = self.settings
-        Cq, Jr = operators or self._landmark_operators(state)
+        J_lT = J_lT or self._landmark_transpose(state, *self._landmark_operators(state))
         r_l, r_L, r_b = residual
-        grad = self._landmark_transpose(state, Cq, Jr)(r_l)
+        grad = J_lT(r_l)
         n_p = len(self.p0)
         grad[:n_p] += np.sqrt(self.alpha) * (self.L.T @ r_L) + np.sqrt(s.beta * self.D) * r_b
         return grad
+
+    @staticmethod
+    def _woodbury(P, mu, J, n_p):
+        """v ↦ (D + JᵀJ)⁻¹ v with D = blockdiag(P, μ I) on (n_p + rigid) unknowns, by Woodbury:
+        D⁻¹ − W (I + J W)⁻¹ J D⁻¹, W = D⁻¹Jᵀ."""
+        W = np.vstack([P.solve(np.ascontiguousarray(J[:, :n_p].T)), J[:, n_p:].T / mu])
+        S = cho_factor(np.eye(len(J)) + J @ W)
+
+        def apply(v):
+            w = np.concatenate([P.solve(v[:n_p]), v[n_p:] / mu])
+            return w - W @ cho_solve(S, J @ w)
+        return apply
 
     def step(self, state, residual, mu, cancel):
         """Damped GN step by PCG (a :class:`Step`), or None if cancelled."""
@@ -252,34 +277,37 @@ class GaussNewton:
         sa, sb = np.sqrt(self.alpha), np.sqrt(s.beta * self.D)
         P = self._preconditioner(mu)
         t0 = time.perf_counter()
-
-        def J_l(z):
-            dy = -Kf.solve(B @ z[:n_p])
-            return Cq @ dy + Jr @ z[n_p:], dy
-
-        J_lT = self._landmark_transpose(state, Cq, Jr)
+        explicit = Cq.shape[0] <= self.explicit_rows and Cq.shape[0] < self._implicit_cg
+        if explicit:
+            J = np.hstack([-(B.T @ Kf.solve(Cq.T.toarray())).T, Jr])    # (3k, 6m + n_rigid)
+            J_l, J_lT = J.__matmul__, J.T.__matmul__
+            precond = self._woodbury(P, mu, J, n_p)
+        else:
+            J_l = lambda z: Cq @ -Kf.solve(B @ z[:n_p]) + Jr @ z[n_p:]  # noqa: E731
+            J_lT = self._landmark_transpose(state, Cq, Jr)
+            Pr = np.linalg.inv(Jr.T @ Jr + mu * np.eye(n_r))
+            precond = lambda v: np.concatenate([P.solve(v[:n_p]), Pr @ v[n_p:]])  # noqa: E731
 
         def H(z):
-            out = J_lT(J_l(z)[0])
+            out = J_lT(J_l(z))
             out[:n_p] += self.A @ z[:n_p] + mu * (self.M @ z[:n_p])
             out[n_p:] += mu * z[n_p:]
             return out
 
-        grad = self.gradient(state, residual, (Cq, Jr))
-        Pr = np.linalg.inv(Jr.T @ Jr + mu * np.eye(n_r))
-
-        def precond(v):
-            return np.concatenate([P.solve(v[:n_p]), Pr @ v[n_p:]])
-
+        grad = self.gradient(state, residual, J_lT)
         z, iters = _pcg(H, -grad, precond, s.cg_tolerance, s.cg_max_iters, cancel)
         self.timings.count("cg", iters)
+        if explicit:
+            self.timings.count("explicit_jacobian")
+        else:
+            self._implicit_cg = iters
         if z is None:
             return None
         self._remove_uniform_rotation(z[:n_p])
-        Jz, dy = J_l(z)
-        zp = z[:n_p]
+        zp, zr = z[:n_p], z[n_p:]
+        dy = -Kf.solve(B @ zp)
         self.timings.add("linear_solves", t0)
-        return Step(zp, z[n_p:], dy, residual, (Jz, sa * (self.L @ zp), sb * zp))
+        return Step(zp, zr, dy, residual, (Cq @ dy + Jr @ zr, sa * (self.L @ zp), sb * zp))
 
     def equilibrium(self, p, x_start, max_iters=None, cancel=None):
         """Converged equilibrium (with factor and B) for p, or None."""

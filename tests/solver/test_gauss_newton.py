@@ -59,3 +59,40 @@ def test_split_regularizer_factor_solves_the_full_system():
     b = np.random.default_rng(0).standard_normal(P.shape[0])
     x = _SplitFactor(PythonBackend(), P).solve(b)
     np.testing.assert_allclose(x, spla.spsolve(P.tocsc(), b), rtol=1e-6, atol=1e-6 * np.abs(x).max())
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_explicit_jacobian_step_equals_the_implicit_one(name):
+    """Few landmarks: J formed by one multi-RHS solve, Woodbury preconditioner; same step as the
+    matrix-free one, in fewer CG products."""
+    X, F = grid(6, bump=0.3, jitter=0.2)
+    lm = np.array(CASES[name]["landmarks"])
+    targets = X[lm] + np.random.default_rng(3).normal(scale=0.2, size=(len(lm), 3))
+    setup = prepare(X, F, lm, targets, CASES[name]["fixed"], Settings(beta=1e-4))
+    gn, pb = setup.gn, setup.problem
+    p = (identity_plasticity(len(F)) + 0.02 * np.random.default_rng(4).standard_normal((len(F), 6))).ravel()
+    eq = gn.equilibrium(p, pb.X)
+    state = State(p, eq, gn.initial_motions(eq.x))
+    res = gn.residual(p, eq.x, state.motions)
+    steps = {}
+    for implicit_cg in (0, 10 ** 6):                 # 0: matrix-free; huge: explicit J
+        gn._implicit_cg = implicit_cg
+        before = dict(gn.timings)
+        steps[implicit_cg] = (gn.step(state, res, 3e-4, lambda: False),
+                              gn.timings["cg_count"] - before.get("cg_count", 0))
+    (implicit, n_implicit), (explicit, n_explicit) = steps[0], steps[10 ** 6]
+    assert gn.timings["explicit_jacobian_count"] == 1
+    assert n_explicit < n_implicit, (n_explicit, n_implicit)
+    scale = np.abs(implicit.zp).max()
+    np.testing.assert_allclose(explicit.zp, implicit.zp, atol=1e-4 * scale)
+    np.testing.assert_allclose(explicit.zr, implicit.zr, atol=1e-4 * max(np.abs(implicit.zr).max(initial=0), scale))
+    np.testing.assert_allclose(explicit.dy, implicit.dy, atol=1e-4 * np.abs(implicit.dy).max())
+
+
+def test_split_regularizer_factor_solves_many_right_hand_sides():
+    X, F = grid(5, bump=0.3)
+    setup = prepare(X, F, [24], [X[24] + [0, 0, 0.3]], fixed=list(range(5)), settings=Settings())
+    P = (setup.gn.A + 1e-2 * setup.gn.M).tocsr()
+    b = np.random.default_rng(0).standard_normal((P.shape[0], 4))
+    x = _SplitFactor(PythonBackend(), P).solve(b)
+    np.testing.assert_allclose(x, spla.spsolve(P.tocsc(), b), rtol=1e-6, atol=1e-6 * np.abs(x).max())
