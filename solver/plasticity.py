@@ -76,35 +76,29 @@ class PlasticForms:
         m = len(p)
         self.dabar = np.zeros((m, N_LOCAL, 2, 2))
         self.dbbar = np.zeros((m, N_LOCAL, 2, 2))
-        Mt = np.swapaxes(M, 1, 2)
-        for c in range(3):
-            F = SYM_BASIS[c]
-            self.dabar[:, c] = Mt @ (F @ U + U @ F) @ M
-            dS = Minv @ F @ M
-            self.dbbar[:, c] = _sym(np.swapaxes(dS, 1, 2) @ Bhat @ S + St @ Bhat @ dS)
+        # Each block below is one batched product over (m, directions, 2, 2): few numpy calls.
+        Mt, F = np.swapaxes(M, 1, 2)[:, None], SYM_BASIS[None]
+        U4, M4, S4, St4, Bhat4 = U[:, None], M[:, None], S[:, None], St[:, None], Bhat[:, None]
+        self.dabar[:, :3] = Mt @ (F @ U4 + U4 @ F) @ M4
+        dS = Minv[:, None] @ F @ M4
+        self.dbbar[:, :3] = _sym(np.swapaxes(dS, -1, -2) @ Bhat4 @ S4 + St4 @ Bhat4 @ dS)
 
         # Rotations: d(R v)/dθ = -[R v]x J_l(θ); dn̄ = (I - n̄n̄ᵀ)/|m̄| dm̄.
         Jl = left_jacobian(theta)
         proj = (np.eye(3) - nbar[..., :, None] * nbar[..., None, :]) / length[..., None, None]
         dRN = -skew(RN) @ Jl                                              # (m, 3, 3)
-        dn_own = proj @ dRN[:, None]                                      # (m, 3 edges, 3, 3)
-        dn_nbr = proj @ dRN[nb] * (~rest.boundary)[..., None, None]
-        deps = -skew(np.swapaxes(eps, 1, 2)) @ Jl[:, None]                # (m, 2 cols, 3, 3)
+        dn_own = np.moveaxis(proj @ dRN[:, None], 3, 1)                   # (m, 3 θ, 3 edges, 3)
+        dn_nbr = np.moveaxis(proj @ dRN[nb] * (~rest.boundary)[..., None, None], 3, 1)
+        deps = np.moveaxis(-skew(np.swapaxes(eps, 1, 2)) @ Jl[:, None], 3, 1)  # (m, 3 θ, 2 cols, 3)
+        eps4, dnt4 = eps[:, None], np.swapaxes(dn, 1, 2)[:, None]
 
-        def dBhat(ddn, deps_cols):
-            """2 (d dnᵀ ε + dnᵀ dε) for one direction: ddn (m, 3, 2), deps_cols (m, 3, 2)."""
-            return 2 * (np.swapaxes(ddn, 1, 2) @ eps + np.swapaxes(dn, 1, 2) @ deps_cols)
-
-        zero = np.zeros((m, 3, 2))
-        for c in range(3):
-            d0, d1, d2 = dn_own[:, 0, :, c], dn_own[:, 1, :, c], dn_own[:, 2, :, c]
-            ddn = np.stack([d0 - d1, d0 - d2], axis=2)
-            de = np.stack([deps[:, 0, :, c], deps[:, 1, :, c]], axis=2)
-            self.dbbar[:, 3 + c] = _sym(St @ dBhat(ddn, de) @ S)
-        for e in range(3):
-            # θ of the neighbor across edge e moves only n̄_e: rows with (δ_e0 - δ_eα).
-            sign = np.array([1.0 if e == 0 else 0.0, 1.0 if e == 0 else 0.0])
-            sign -= np.array([1.0 if e == 1 else 0.0, 1.0 if e == 2 else 0.0])
-            for c in range(3):
-                ddn = dn_nbr[:, e, :, c][:, :, None] * sign
-                self.dbbar[:, 6 + 3 * e + c] = _sym(St @ dBhat(ddn, zero) @ S)
+        # Own θ moves every n̄_e and ε: dB̂ = 2 (d dnᵀ ε + dnᵀ dε), columns (n̄0 − n̄1, n̄0 − n̄2).
+        ddn = np.stack([dn_own[:, :, 0] - dn_own[:, :, 1], dn_own[:, :, 0] - dn_own[:, :, 2]], axis=-1)
+        dBhat = 2 * (np.swapaxes(ddn, -1, -2) @ eps4 + dnt4 @ np.swapaxes(deps, -1, -2))
+        self.dbbar[:, 3:6] = _sym(St4 @ dBhat @ S4)
+        # θ of the neighbor across edge e moves only n̄_e: dB̂ = 2 s_e ⊗ (εᵀ dn̄_e), with columns
+        # s_e = (δ_e0 − δ_e1, δ_e0 − δ_e2), so Sᵀ dB̂ S = 2 (Sᵀ s_e) ⊗ (Sᵀ εᵀ dn̄_e).
+        sign = np.array([[1.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+        u = np.einsum("mji,ej->mei", S, sign)                             # (m, 3 edges, 2)
+        v = np.einsum("mba,mkb,mcek->meca", S, eps, dn_nbr, optimize=True)  # (m, 3 edges, 3 θ, 2)
+        self.dbbar[:, 6:] = _sym(2 * u[:, :, None, :, None] * v[:, :, :, None, :]).reshape(m, 9, 2, 2)
