@@ -126,7 +126,7 @@ class SecondForm:
         eye = np.eye(3)
         J = np.zeros((m, 3, 3, 18))                          # Jm of every edge on the flap stencil
         HJ = np.empty((m, 3, 3, 18))
-        PJ = np.zeros((m, 3, 3, 18))                         # Σ_e coef_ek P_e J_e, row block k
+        PJ = np.empty((3, m, 3, 18))                         # P_e J_e per edge
         S = np.zeros((m, 3, 3))                              # Σ_e [w_e v_e]x
         Su = []
         for e, (q, n, nq, length, v, Jm, inner) in enumerate(self._edges):
@@ -138,14 +138,14 @@ class SecondForm:
             Hm = (-(q[:, :, None] * n[:, None, :] + n[:, :, None] * q[:, None, :])
                   - nq[:, None, None] * eye + 3 * nq[:, None, None] * nn) * (0.5 * w / length ** 2)[:, None, None]
             HJ[:, e] = Hm @ J[:, e]
-            PJe = P @ J[:, e]
-            for k in range(3):                               # Jq = kron(q coefficients, I3)
-                PJ[:, k] += _Q_COEF[e, k] * PJe
+            PJ[e] = P @ J[:, e]
             Se = skew(w[:, None] * v)
             S += Se
             Su.append(Se * inner[:, None, None])
         A = np.swapaxes(J.reshape(m, 9, 18), 1, 2) @ HJ.reshape(m, 9, 18)
-        A[:, :9] += PJ.reshape(m, 9, 18)
+        # Jqᵀ P Jm with Jq = kron(q coefficients, I3): row block k gets Σ_e coef_ek P_e J_e.
+        PJ = (_Q_COEF[:, :3].T @ PJ.reshape(3, -1)).reshape(3, m, 3, 18)
+        A.reshape(m, 6, 3, 18)[:, :3] += np.moveaxis(PJ, 0, 1)
         # v·∇²N: -[v]x on the edges (a, b), (b, c), (c, a) of the own face (x0, x1, x2) and of
         # each neighbor (x_{e+2}, x_{e+1}, o_e); +[v]x on the transposes comes with Aᵀ. The
         # neighbor's (x_{e+2}, x_{e+1}) block is the own face's (x_{e+1}, x_{e+2}) transposed.
