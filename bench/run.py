@@ -431,7 +431,9 @@ def run_peer_subprocess(name, method, args):
            "--method", method, "--out", os.fspath(args.out)]
     if args.save_vertices:
         cmd.append("--save-vertices")
-    env = dict(os.environ)
+    from plastic_deform.solver.worker import ALLOCATOR_ENV
+
+    env = dict(ALLOCATOR_ENV, **os.environ)        # as the add-on's solver process runs
     env["PYTHONPATH"] = os.pathsep.join([os.fspath(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=os.fspath(ROOT),
@@ -527,7 +529,9 @@ def run_in_subprocess(name, args, bar):
         cmd += ["--set", s]
     if args.save_vertices:
         cmd.append("--save-vertices")
-    env = dict(os.environ)
+    from plastic_deform.solver.worker import ALLOCATOR_ENV
+
+    env = dict(ALLOCATOR_ENV, **os.environ)        # as the add-on's solver process runs
     env["PYTHONPATH"] = os.pathsep.join([os.fspath(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True,

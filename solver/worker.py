@@ -36,6 +36,13 @@ importlib.import_module(name + ".worker").main()
 """
 
 
+# glibc malloc hands arrays above 32 MB (a Newton step's per-element Hessians at 20k triangles)
+# back to the kernel on free, so every step faults their pages in again: a quarter of a drag's
+# assembly time. Solver processes keep their heap instead (the peak is unchanged; non-glibc
+# platforms ignore these).
+ALLOCATOR_ENV = {"MALLOC_MMAP_MAX_": "0", "MALLOC_TRIM_THRESHOLD_": str(1 << 40)}
+
+
 class Child:
     """A solver process. :meth:`solve` streams one solve's messages; :meth:`cancel` asks the
     running solve to stop (it then ends with a cancelled result, the child stays usable);
@@ -44,7 +51,8 @@ class Child:
 
     def __init__(self, python=None):
         package = __name__.rpartition(".")[0]
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+        env = dict(ALLOCATOR_ENV, **os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p)
         self.proc = subprocess.Popen(
             [python or sys.executable, "-c", _BOOT, os.path.dirname(os.path.abspath(__file__)), package],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
