@@ -484,13 +484,12 @@ def _gingerman():
     )
 
 
-def beetle_mesh(faces=3000):
-    """libigl ``beetle.off`` (19887 V / 38656 F) decimated by ``igl.decimate`` to ``faces``
-    triangles (edge collapses, deterministic), unreferenced vertices dropped. The result is one
-    edge-manifold, consistently oriented component (checked with ``solver.mesh.Topology``)."""
+def decimated(path, faces):
+    """Mesh ``path`` (under the shared meshes folder) decimated by ``igl.decimate`` to ``faces``
+    triangles (edge collapses, deterministic), unreferenced vertices dropped."""
     import igl
 
-    V, F = load_mesh("libigl_tutorial_data/beetle.off")
+    V, F = load_mesh(path)
     U, G = igl.decimate(V, F, int(faces))[:2]
     U = np.asarray(U, dtype=np.float64)
     G = np.asarray(G, dtype=np.int64)
@@ -498,6 +497,13 @@ def beetle_mesh(faces=3000):
     remap = np.full(len(U), -1, dtype=np.int64)
     remap[used] = np.arange(len(used))
     return U[used].copy(), remap[G]
+
+
+def beetle_mesh(faces=3000):
+    """libigl ``beetle.off`` (19887 V / 38656 F) :func:`decimated` to ``faces`` triangles. The
+    result is one edge-manifold, consistently oriented component (checked with
+    ``solver.mesh.Topology``)."""
+    return decimated("libigl_tutorial_data/beetle.off", faces)
 
 
 def beetle_picks(V):
@@ -566,15 +572,19 @@ def armadillo_picks(V, F):
     return feet, np.sort(hand)
 
 
-def _armadillo():
-    V, F = load_mesh("libigl_tutorial_data/armadillo.obj")
+def _armadillo(name="armadillo", faces=None):
+    """The armadillo scale test; with ``faces``, on the mesh :func:`decimated` to that many
+    triangles (``armadillo25k``: the issue's memory target is stated at 25k triangles)."""
+    path = "libigl_tutorial_data/armadillo.obj"
+    V, F = decimated(path, faces) if faces else load_mesh(path)
     feet, hand = armadillo_picks(V, F)
     lift = 0.2 * float(np.ptp(V[:, 1]))
+    mesh = f"libigl armadillo.obj decimated to {len(F)} triangles" if faces else "libigl armadillo.obj"
     return Case(
-        name="armadillo", vertices=V, triangles=F, landmarks=hand,
+        name=name, vertices=V, triangles=F, landmarks=hand,
         targets=V[hand] + np.array([0.0, lift, 0.0]), fixed=feet, settings={},
         ground_truth=None, paper_row=None,
-        description=(f"scale test: libigl armadillo.obj ({len(V)} V / {len(F)} F); feet (bottom "
+        description=(f"scale test: {mesh} ({len(V)} V / {len(F)} F); feet (bottom "
                      f"5%, {len(feet)} vertices) fixed; the -x hand (left-most 5%, {len(hand)} "
                      f"landmarks) translated up by 20% of the height."),
     )
@@ -592,6 +602,7 @@ _BUILDERS = {
     "beetle": _beetle,
     "checkerboard": _checkerboard,
     "gingerman": _gingerman,
+    "armadillo25k": lambda: _armadillo("armadillo25k", 25000),
     "plane": lambda: _botsch_sorkine("plane"),
     "armadillo": _armadillo,
 }

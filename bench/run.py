@@ -338,6 +338,8 @@ LARGE_STRAIN = ("squarespike", "sphere", "tube", "bunny_grow", "bunny_grow2")
 
 #: the peers whose total time ours is compared against (issue 6).
 TIME_PEERS = ("arap", "laplacian")
+#: triangle counts at which the issue's memory target (<= 2 GB at 25k) is checked.
+MEMORY_SIZE = (20000, 30000)
 
 
 def pick_best(variants):
@@ -484,6 +486,16 @@ def compare(data):
         out["targets"]["dH_p99_below_every_peer"]["note"] = (
             f"the exact answer's own dH p99 is {exact:.3g}: with a ground truth, dH measures "
             "change, not error; RMS to the ground truth is the quality measure")
+    spi = ours.get("ratio_seconds_per_iteration_to_paper") if ours else None
+    out["targets"]["seconds_per_iteration_fifth_of_paper"] = {
+        "applies": spi is not None, "ours_over_paper": spi,
+        "met": None if spi is None else spi <= 0.2,
+        "rule": "our seconds per Gauss-Newton iteration <= 1/5 of the paper's Table 1 row"}
+    n, mb = data.get("n_triangles"), ours.get("peak_memory_mb") if ours else None
+    out["targets"]["peak_memory_2GB_at_25k_triangles"] = {
+        "applies": n is not None and MEMORY_SIZE[0] <= n <= MEMORY_SIZE[1], "ours_mb": mb,
+        "met": None if mb is None else mb <= 2048,
+        "rule": f"peak memory <= 2048 MB on a case of {MEMORY_SIZE[0]}-{MEMORY_SIZE[1]} triangles"}
     out["targets"]["total_time_vs"] = {m: out["time_ratio_ours_to_peer"].get(m) for m in TIME_PEERS}
     out["missed"] = [k for k, t in out["targets"].items()
                      if isinstance(t, dict) and t.get("applies") and t.get("met") is False]

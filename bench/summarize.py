@@ -107,6 +107,7 @@ def summary_markdown(results):
             lines += ["| case | " + " | ".join(keys) + " |", "|" + "---|" * (len(keys) + 1)]
             for name, t in timing_rows:
                 lines.append(f"| {name} | " + " | ".join(_f(t.get(k)) for k in keys) + " |")
+    lines += target_markdown(results)
     lines += peer_markdown(results)
     lines += ["", "## Peers as measured for DESIGN §11 (earlier, for reference)", "",
               "| case | ARAP (libigl) | Blender Laplacian Deform | ShapeOp |", "|---|---|---|---|"]
@@ -141,6 +142,28 @@ def _met(t):
     if t is None or t.get("met") is None:
         return "-"
     return "met" if t["met"] else "**missed**"
+
+
+TARGETS = (("seconds_per_iteration_fifth_of_paper", "s/it <= 1/5 paper"),
+           ("peak_memory_2GB_at_25k_triangles", "memory <= 2 GB at 25k"),
+           ("dH_p99_below_every_peer", "dH p99 below peers"),
+           ("rms_to_ground_truth_below_every_peer", "RMS to GT below peers"))
+
+
+def target_markdown(results):
+    """One row per case: each issue-6 target met, missed or not applicable (lines)."""
+    rows = [(d["case"], (d.get("comparison") or {}).get("targets") or {}) for d in results
+            if d.get("comparison")]
+    if not rows:
+        return []
+    lines = ["", "## Issue-6 targets (from `comparison.targets` of each result file)", "",
+             "| case | " + " | ".join(label for _, label in TARGETS) + " |",
+             "|---|" + "---|" * len(TARGETS)]
+    for case, targets in rows:
+        cells = [(_met(targets[key]) if targets[key].get("applies") else "n/a")
+                 if key in targets else "-" for key, _ in TARGETS]
+        lines.append(f"| {case} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def peer_markdown(results):

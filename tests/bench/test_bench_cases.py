@@ -206,3 +206,14 @@ def test_armadillo_setup():
     assert np.all(V[c.fixed, 1] < V[:, 1].min() + 0.05 * np.ptp(V[:, 1]))
     assert np.all(V[c.landmarks, 0] < V[:, 0].min() + 0.05 * np.ptp(V[:, 0]))
     assert np.allclose(c.targets - V[c.landmarks], [0, 0.2 * np.ptp(V[:, 1]), 0])
+
+
+@needs_meshes
+def test_armadillo25k_setup():
+    c = C.get_case("armadillo25k")
+    _check_case(c)
+    _deterministic("armadillo25k", c)
+    assert c.n_triangles == 25000 and _topology(c).n_components == 1
+    V = c.vertices
+    assert np.all(V[c.fixed, 1] < V[:, 1].min() + 0.05 * np.ptp(V[:, 1]))
+    assert np.allclose(c.targets - V[c.landmarks], [0, 0.2 * np.ptp(V[:, 1]), 0])

@@ -91,3 +91,15 @@ def test_compare_with_a_ground_truth_judges_by_the_distance_to_it():
     assert c["targets"]["dH_p99_below_every_peer"]["met"] is False
     assert "27" in c["targets"]["dH_p99_below_every_peer"]["note"]
     assert c["missed"] == ["dH_p99_below_every_peer"]
+
+
+def test_compare_records_the_speed_and_memory_targets():
+    ours = {**_variant(0.0, 1.0), "case": "armadillo25k", "n_triangles": 25000,
+            "peak_memory_mb": 2500.0, "ratio_seconds_per_iteration_to_paper": 0.15}
+    c = compare(ours)
+    assert c["targets"]["seconds_per_iteration_fifth_of_paper"]["met"] is True
+    memory = c["targets"]["peak_memory_2GB_at_25k_triangles"]
+    assert memory["applies"] and memory["met"] is False
+    assert c["missed"] == ["peak_memory_2GB_at_25k_triangles"]
+    small = compare({**ours, "n_triangles": 5000, "ratio_seconds_per_iteration_to_paper": 0.5})
+    assert small["missed"] == ["seconds_per_iteration_fifth_of_paper"]   # memory: not this size
