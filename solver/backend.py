@@ -31,9 +31,9 @@ def nested_dissection(pattern, leaf=64):
     """Fill-reducing symmetric ordering (n,) of a sparse matrix's graph by nested dissection.
 
     Each level splits the graph at the middle BFS level from a pseudo-peripheral node: the two
-    sides are ordered first (recursively), the separating level last. On shell stiffness
-    matrices this beats SuperLU's own minimum-degree orderings: at 20k triangles the
-    factorization takes 1.8 s instead of 4.7-5.2 s, with 18% less fill."""
+    sides are ordered first (recursively), the separating level last. CHOLMOD factors shell
+    stiffness matrices in it as fast as in its own AMD ordering or faster (0.39 s instead of
+    0.56 s at 20k triangles); SuperLU does not do well in it (see ``_SuperLUFactor``)."""
     G = sp.csr_matrix(pattern, dtype=bool)
     G = (G + G.T).tocsr()
     out = []
@@ -84,19 +84,18 @@ _orderings = _PerPattern(nested_dissection)
 class _SuperLUFactor:
     def __init__(self, K):
         K = sp.csc_matrix(K)
-        K.sort_indices()
-        self._perm = _orderings.get(K)
         try:
-            # Symmetric mode: diagonal pivots in our symmetric ordering (Cholesky-like fill).
-            self._lu = spla.splu(K[self._perm][:, self._perm].tocsc(), permc_spec="NATURAL",
-                                 diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+            # Symmetric mode: diagonal pivots in SuperLU's minimum-degree ordering of K + Kᵀ.
+            # Our nested dissection has less fill on spheres (2.5 s instead of 4.2 s at 20k
+            # triangles), but SuperLU is up to 50x slower in it on bars and flat sheets (11 s
+            # instead of 0.7 s on the twist bar, 7.6 s instead of 0.15 s on the gingerman).
+            self._lu = spla.splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                                 options=dict(SymmetricMode=True))
         except RuntimeError as exc:
             raise SingularMatrix(str(exc)) from None
 
     def solve(self, b):
-        b = np.asarray(b, dtype=np.float64)
-        x = np.empty_like(b)
-        x[self._perm] = self._lu.solve(b[self._perm])
+        x = self._lu.solve(np.asarray(b, dtype=np.float64))
         if not np.all(np.isfinite(x)):
             raise SingularMatrix("matrix is numerically singular")
         return x
