@@ -425,6 +425,16 @@ def peer_worker_main(args):
     return 0
 
 
+def _child_env():
+    """Environment of a case's subprocess: this repository importable, and the allocator
+    settings the add-on's solver process runs with."""
+    from plastic_deform.solver.worker import ALLOCATOR_ENV
+
+    env = dict(ALLOCATOR_ENV, **os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([os.fspath(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    return env
+
+
 def run_peer_subprocess(name, method, args):
     """Run one peer method on one case in a fresh process; returns its result dict."""
     part = Path(args.out) / f"{name}.{method}.part.json"
@@ -433,10 +443,7 @@ def run_peer_subprocess(name, method, args):
            "--method", method, "--out", os.fspath(args.out)]
     if args.save_vertices:
         cmd.append("--save-vertices")
-    from plastic_deform.solver.worker import ALLOCATOR_ENV
-
-    env = dict(ALLOCATOR_ENV, **os.environ)        # as the add-on's solver process runs
-    env["PYTHONPATH"] = os.pathsep.join([os.fspath(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    env = _child_env()
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=os.fspath(ROOT),
                               timeout=args.timeout)
@@ -541,10 +548,7 @@ def run_in_subprocess(name, args, bar):
         cmd += ["--set", s]
     if args.save_vertices:
         cmd.append("--save-vertices")
-    from plastic_deform.solver.worker import ALLOCATOR_ENV
-
-    env = dict(ALLOCATOR_ENV, **os.environ)        # as the add-on's solver process runs
-    env["PYTHONPATH"] = os.pathsep.join([os.fspath(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    env = _child_env()
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True,
                             env=env, cwd=os.fspath(ROOT))
