@@ -10,7 +10,7 @@ CG, with ``A + μ D_μ`` (A = αLᵀL + βD) as preconditioner, so CG needs at m
 products. With many landmarks the landmark Jacobian ``G = −C K⁻¹ B`` is never formed: each CG
 product costs two solves with the factor of K. With few, G (3k rows) is formed by one solve with
 3k right-hand sides; products are then matvecs, and Woodbury on the preconditioner inverts
-``JᵀJ + A + μ D_μ`` nearly exactly, so CG stops after a product or two. A trial step runs an
+``JᵀJ + A + μ' D_μ`` (μ' = μ rounded to a decade), so CG needs fewer products. A trial step runs an
 equilibrium solve warm-started from the linear predictor ``x̃ − K⁻¹ B z``; μ adapts to the ratio
 of actual to predicted decrease.
 """
