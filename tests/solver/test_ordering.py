@@ -1,5 +1,6 @@
-"""The nested-dissection ordering behind the factorizations: a permutation, less fill than the
-natural order on a mesh-like graph, exact solves through it with SuperLU and CHOLMOD."""
+"""The nested-dissection ordering behind the CHOLMOD factorizations: a permutation, less fill
+than the natural order on a mesh-like graph, exact solves through it; and SuperLU's exact solves
+(in its own minimum-degree ordering)."""
 
 import numpy as np
 import pytest
@@ -33,7 +34,7 @@ def test_less_fill_than_the_natural_order():
     assert _fill(K, nested_dissection(K)) < 0.6 * natural
 
 
-def test_factor_solves_exactly_through_the_ordering():
+def test_superlu_factor_solves_exactly():
     K = grid_laplacian(30)
     rng = np.random.default_rng(0)
     b = rng.standard_normal((K.shape[0], 3))
