@@ -113,8 +113,8 @@ def cholmod_import_error():
 class _CholmodPattern:
     """What a CHOLMOD factorization needs from the pattern of a symmetric CSC matrix: the
     entries of its lower triangle, a cvxopt matrix of that pattern whose values are replaced
-    per factorization, and the nested-dissection ordering (CHOLMOD's own AMD gives 4x the
-    factorization time on shell stiffness matrices)."""
+    per factorization, and the nested-dissection ordering (CHOLMOD's own AMD is up to 1.4x
+    slower on shell stiffness matrices: 0.56 s instead of 0.39 s on a 20k-triangle sphere)."""
 
     def __init__(self, K):
         from cvxopt import matrix, spmatrix
@@ -217,8 +217,8 @@ def get_backend(name="auto"):
     libigl's ``min_quad_with_fixed_precompute`` holds the GIL for its whole duration (2.2 s at
     17k triangles) and Eigen's simplicial Cholesky is at best comparable to SuperLU, so libigl
     does no factorization in ``auto``. CHOLMOD's supernodal Cholesky in our nested-dissection
-    ordering factors the shell stiffness several times faster than SuperLU (0.4 s vs 1.8 s at
-    20k triangles); it holds the GIL too, which is why the add-on solves in a child process.
+    ordering factors the shell stiffness several times faster than SuperLU (0.4 s vs 4.2 s at
+    20k triangles, sphere); it holds the GIL too, which is why the add-on solves in a child process.
     Indefinite K goes to SuperLU on every path. libigl topology is built once per solve,
     outside the loop.
 
