@@ -230,15 +230,20 @@ class GaussNewton:
             self.timings.count("factor_regularizer")
         return self._precond[key]
 
-    def _remove_uniform_rotation(self, zp):
-        """Equal rotations of all faces of a part leave the shape unchanged (DESIGN §3): the
-        part's orientation belongs to its anchors or rigid DoFs. Truncated CG can leave a
-        component there that nothing penalizes when β = 0; take it out (area-weighted mean)."""
+    def _without_uniform_rotation(self, z, n_p):
+        """z with the equal rotation of all faces of each part (area-weighted mean δθ) taken
+        out. Rotating every face of a part by one rotation leaves its shape unchanged (DESIGN §3):
+        the part's orientation belongs to its anchors or rigid DoFs, and truncated CG can leave a
+        component there that nothing penalizes when β = 0. That gauge is δθ_t = J_l(θ_t)⁻¹ ω;
+        a uniform δθ matches it at θ = 0 only, but it is the one the smoothness metric leaves
+        free, and the one CG drifts along."""
         comp, area = self.pb.face_component, self.pb.shell.rest.area
-        theta = zp.reshape(-1, 6)[:, 3:]
+        z = z.copy()
+        theta = z[:n_p].reshape(-1, 6)[:, 3:]
         total = np.bincount(comp, weights=area)
         for k in range(3):
             theta[:, k] -= (np.bincount(comp, weights=area * theta[:, k]) / total)[comp]
+        return z
 
     @staticmethod
     def _landmark_transpose(state, Cq, Jr):
@@ -303,11 +308,20 @@ class GaussNewton:
             self._implicit_cg = iters
         if z is None:
             return None
-        self._remove_uniform_rotation(z[:n_p])
-        zp, zr = z[:n_p], z[n_p:]
-        dy = -Kf.solve(B @ zp)
+
+        def as_step(z):
+            zp, zr = z[:n_p], z[n_p:]
+            dy = -Kf.solve(B @ zp)
+            return Step(zp, zr, dy, residual, (Cq @ dy + Jr @ zr, sa * (self.L @ zp), sb * zp))
+
+        step = as_step(self._without_uniform_rotation(z, n_p))
+        if step.predicted_decrease() <= 0:
+            # At large plastic rotations a uniform δθ is not the gauge (see
+            # _without_uniform_rotation) and the model sees it: keep the CG step as it is.
+            self.timings.count("uniform_rotation_kept")
+            step = as_step(z)
         self.timings.add("linear_solves", t0)
-        return Step(zp, zr, dy, residual, (Cq @ dy + Jr @ zr, sa * (self.L @ zp), sb * zp))
+        return step
 
     def equilibrium(self, p, x_start, max_iters=None, cancel=None):
         """Converged equilibrium (with factor and B) for p, or None."""

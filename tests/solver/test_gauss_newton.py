@@ -96,3 +96,25 @@ def test_split_regularizer_factor_solves_many_right_hand_sides():
     b = np.random.default_rng(0).standard_normal((P.shape[0], 4))
     x = _SplitFactor(PythonBackend(), P).solve(b)
     np.testing.assert_allclose(x, spla.spsolve(P.tocsc(), b), rtol=1e-6, atol=1e-6 * np.abs(x).max())
+
+
+def test_steps_at_large_plastic_rotations_predict_a_decrease():
+    """Taking the uniform δθ out of a CG step is only a gauge change at θ = 0. At plastic
+    rotations of about a radian it can turn the step uphill in the model (the solve then stopped
+    as if stationary); such steps are kept as CG gave them."""
+    X, F = grid(6, bump=0.3, jitter=0.2)
+    lm, fixed = np.array([20, 24]), [0, 1, 2, 3, 4]
+    kept = 0
+    for seed in range(12):
+        rng = np.random.default_rng(seed)
+        targets = X[lm] + rng.normal(scale=0.3, size=(len(lm), 3))
+        gn, pb = (lambda s: (s.gn, s.problem))(prepare(X, F, lm, targets, fixed, Settings(beta=0.0)))
+        p = identity_plasticity(len(F))
+        p[:, 3:] = rng.normal(size=3) + 0.3 * X[F].mean(1)[:, :1] * rng.normal(size=3)
+        p = p.ravel()
+        eq = gn.equilibrium(p, pb.X)
+        state = State(p, eq, gn.initial_motions(eq.x))
+        step = gn.step(state, gn.residual(p, eq.x, state.motions), 1e-4, lambda: False)
+        assert step.predicted_decrease() > 0, seed
+        kept += gn.timings.get("uniform_rotation_kept_count", 0)
+    assert kept >= 1             # the case arises here: the removed step went uphill
