@@ -332,12 +332,12 @@ _BS_PAPER = {"cylinder": "cylinder", "cactus": "cactus", "bar": "twist bar", "pl
 # L2-dominated damping (steps stay local to where the landmarks pull) keep the arms near their
 # size: error 0.11 in 17 iterations, no flips. Either change alone still stalls (~1.2 / 0.7).
 #
-# The plane lifts its handle by 65% of the diagonal. At the default thickness (1% of the
+# The plane moves its handle by 46% of the diagonal. At the default thickness (1% of the
 # diagonal) the intermediate plastic states of the first steps buckle the bumps: K has eigenvalues
-# from -2e-10 to 1e-9 against a bending scale of 4e-8, Newton crawls, every trial equilibrium
-# fails and the first iteration took 12 min. A shell 4% thick does not buckle on the way (on the
-# plane sampled at every 2nd grid line: no failed trial in the first iterations, error 1.9 after
-# 30); thinning it to 1% later in the solve threw the landmarks back from 1.8 to 25.
+# from -2e-10 to 1e-9 against a bending scale h³/24 = 4e-8, Newton crawls, the trial equilibria
+# fail and the first iteration took 12 min. A shell 4% thick mostly does not (on the plane
+# sampled at every 2nd grid line: 4 failed trials in 30 iterations, error 1.9); thinning it to 1%
+# later in the solve threw the landmarks back from 1.8 to 25 (every 4th grid line).
 _BS_SETTINGS = {"cactus": {"beta": 1e-4, "damping_l2": 1e4},
                 "plane": {"thickness": 0.04, "thickness_start": 0.04}}
 
