@@ -336,8 +336,8 @@ _BS_PAPER = {"cylinder": "cylinder", "cactus": "cactus", "bar": "twist bar", "pl
 # diagonal) the intermediate plastic states of the first steps buckle the bumps: K has eigenvalues
 # from -2e-10 to 1e-9 against a bending scale h³/24 = 4e-8, Newton crawls, the trial equilibria
 # fail and the first iteration took 12 min. A shell 4% thick mostly does not (on the plane
-# sampled at every 2nd grid line: 4 failed trials in 30 iterations, error 1.9); thinning it to 1%
-# later in the solve threw the landmarks back from 1.8 to 25 (every 4th grid line).
+# sampled at every 2nd grid line: 4 failed trials in 30 iterations, error 1.4 of 100); thinning
+# it to 1% later in the solve threw the landmarks back from 1.3 to 17 (every 4th grid line).
 _BS_SETTINGS = {"cactus": {"beta": 1e-4, "damping_l2": 1e4},
                 "plane": {"thickness": 0.04, "thickness_start": 0.04}}
 
