@@ -108,7 +108,8 @@ def test_steps_at_large_plastic_rotations_predict_a_decrease():
     for seed in range(12):
         rng = np.random.default_rng(seed)
         targets = X[lm] + rng.normal(scale=0.3, size=(len(lm), 3))
-        gn, pb = (lambda s: (s.gn, s.problem))(prepare(X, F, lm, targets, fixed, Settings(beta=0.0)))
+        setup = prepare(X, F, lm, targets, fixed, Settings(beta=0.0))
+        gn, pb = setup.gn, setup.problem
         p = identity_plasticity(len(F))
         p[:, 3:] = rng.normal(size=3) + 0.3 * X[F].mean(1)[:, :1] * rng.normal(size=3)
         p = p.ravel()
