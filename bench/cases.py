@@ -332,13 +332,21 @@ _BS_PAPER = {"cylinder": "cylinder", "cactus": "cactus", "bar": "twist bar", "pl
 # L2-dominated damping (steps stay local to where the landmarks pull) keep the arms near their
 # size: error 0.11 in 17 iterations, no flips. Either change alone still stalls (~1.2 / 0.7).
 #
+# The cylinder is bent 120° (the paper: "mostly large rotations and only small strains"). A
+# bent tube needs axial plastic strain ±r·κ around its circumference, and with β = 0 nothing
+# stops the solve from getting it more cheaply by shrinking r: the middle of the tube necked to
+# 7% of its perimeter (dH p99 83, landmark error 0.35, 646 s). β = 1e-3 keeps 83% of it
+# (1e-4: 62%, 3e-4: 65%, 1e-2: 80% but stops at 0.57); L2-dominated damping as on the cactus
+# brings the neck back (10% at β = 1e-4).
+#
 # The plane moves its handle by 46% of the diagonal. At the default thickness (1% of the
 # diagonal) the intermediate plastic states of the first steps buckle the bumps: K has eigenvalues
 # from -2e-10 to 1e-9 against a bending scale h³/24 = 4e-8, Newton crawls, the trial equilibria
 # fail and the first iteration took 12 min. A shell 4% thick mostly does not (on the plane
 # sampled at every 2nd grid line: 4 failed trials in 30 iterations, error 1.4 of 100); thinning
 # it to 1% later in the solve threw the landmarks back from 1.3 to 17 (every 4th grid line).
-_BS_SETTINGS = {"cactus": {"beta": 1e-4, "damping_l2": 1e4},
+_BS_SETTINGS = {"cylinder": {"beta": 1e-3},
+                "cactus": {"beta": 1e-4, "damping_l2": 1e4},
                 "plane": {"thickness": 0.04, "thickness_start": 0.04}}
 
 

@@ -43,14 +43,19 @@ def test_fig17c_one_landmark_grows_the_bunny_uniformly():
 
 
 @needs_meshes
-@pytest.mark.parametrize("name", ["cylinder", "bar", "cactus"])  # cactus: its settings in bench/cases.py
+@pytest.mark.parametrize("name", ["cylinder", "bar", "cactus"])  # settings in bench/cases.py
 def test_botsch_sorkine_cases_converge_onto_their_handles(name):
     case = C.get_case(name)
     r = run(case)
     quality = M.flipped_or_collapsed(case.vertices, r.vertices, case.triangles)
+    area = M.area_ratio_stats(case.vertices, r.vertices, case.triangles)
     print(f"{name}: landmark error {r.landmark_error_diag100:.3f} (diag 100), "
-          f"{len(r.iterations) - 1} iterations, {r.total_seconds:.1f} s, {r.stop_reason}")
+          f"{len(r.iterations) - 1} iterations, {r.total_seconds:.1f} s, {r.stop_reason}, "
+          f"mean area ratio {area['mean']:.3f}")
     assert r.converged, r.stop_reason
     assert r.landmark_error_diag100 <= 0.5
     assert quality["count"] == 0, quality
+    # Large rotations, small strains (paper Fig. 12): the surface keeps its size. With β = 0
+    # the bent cylinder necked down to a mean area ratio of 0.38.
+    assert area["mean"] >= 0.8, area
     np.testing.assert_array_equal(r.vertices[case.fixed], case.vertices[case.fixed])
