@@ -1,5 +1,6 @@
-"""The paper's own cases on real meshes: Fig. 17c (uniform growth from one landmark) and the
-Botsch–Sorkine benchmark (Table 1 measure: landmark error on a bounding-box diagonal of 100).
+"""The paper's own cases: Fig. 17c (uniform growth from one landmark), the Botsch–Sorkine
+benchmark on its real meshes and the Fig. 8 arch (Table 1 measure: landmark error on a
+bounding-box diagonal of 100).
 
 These are the slowest solver tests (about a minute each on 2 cores); they run in `make test`.
 """
@@ -59,3 +60,17 @@ def test_botsch_sorkine_cases_converge_onto_their_handles(name):
     # the bent cylinder necked down to a mean area ratio of 0.38.
     assert area["mean"] >= 0.8, area
     np.testing.assert_array_equal(r.vertices[case.fixed], case.vertices[case.fixed])
+
+
+def test_fig8_tube_grows_into_an_arch():
+    case = C.get_case("tube")
+    r = run(case)
+    area = M.area_ratio_stats(case.vertices, r.vertices, case.triangles)
+    dH = M.curvature_change_stats(case.vertices, r.vertices, case.triangles)
+    print(f"tube arch: landmark error {r.landmark_error_diag100:.3f} (diag 100), "
+          f"{len(r.iterations) - 1} iterations, {r.total_seconds:.1f} s, {r.stop_reason}, "
+          f"mean area ratio {area['mean']:.3f}, dH p99 {dH['p99']:.1f}")
+    assert r.converged, r.stop_reason
+    assert r.landmark_error_diag100 <= 0.5          # β = 0: 3.46, wrinkled at the lifted ring
+    assert area["mean"] >= 1.1                      # the arch is longer than the tube: it grew
+    assert M.flipped_or_collapsed(case.vertices, r.vertices, case.triangles)["count"] == 0
