@@ -551,9 +551,13 @@ def _beetle():
     length = float(np.ptp(V[:, 2]))
     landmarks = np.array([hood], dtype=np.int64)
     targets = V[landmarks] + np.array([0.0, 0.0, 0.25 * length])
+    # The cactus's settings, for the same reason: smoothness-only damping spreads the growth that
+    # moves the hood over the whole car, which balloons between its anchors and stalls at
+    # landmark error 9.4 (β alone, 1e-4 or 1e-3, does not stop it). L2-dominated damping keeps
+    # the stretch near the landmark: 0.24, the front lengthened.
     return Case(
         name="beetle", vertices=V, triangles=F, landmarks=landmarks, targets=targets,
-        fixed=fixed, settings={}, ground_truth=None,
+        fixed=fixed, settings={"beta": 1e-4, "damping_l2": 1e4}, ground_truth=None,
         paper_row=dict(PAPER_TABLE1["beetle"], note="paper mesh 941 V; ours = libigl beetle "
                        "decimated to 3000 triangles"),
         description=(f"Fig. 10 beetle lengthened: libigl beetle.off decimated to {len(F)} "

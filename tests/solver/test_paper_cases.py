@@ -1,5 +1,5 @@
 """The paper's own cases: Fig. 17c (uniform growth from one landmark), the Botsch–Sorkine
-benchmark on its real meshes and the Fig. 8 arch (Table 1 measure: landmark error on a
+benchmark on its real meshes, the Fig. 8 arch and the Fig. 10 beetle (Table 1 measure: landmark error on a
 bounding-box diagonal of 100).
 
 These are the slowest solver tests (about a minute each on 2 cores); they run in `make test`.
@@ -73,4 +73,20 @@ def test_fig8_tube_grows_into_an_arch():
     assert r.converged, r.stop_reason
     assert r.landmark_error_diag100 <= 0.5          # β = 0: 3.46, wrinkled at the lifted ring
     assert area["mean"] >= 1.1                      # the arch is longer than the tube: it grew
+    assert M.flipped_or_collapsed(case.vertices, r.vertices, case.triangles)["count"] == 0
+
+
+@needs_meshes
+def test_fig10_one_landmark_lengthens_the_beetle_without_ballooning():
+    case = C.get_case("beetle")
+    r = run(case)
+    area = M.area_ratio_stats(case.vertices, r.vertices, case.triangles)
+    print(f"beetle: landmark error {r.landmark_error_diag100:.3f} (diag 100), "
+          f"{len(r.iterations) - 1} iterations, {r.total_seconds:.1f} s, {r.stop_reason}, "
+          f"mean area ratio {area['mean']:.3f}")
+    assert r.converged, r.stop_reason
+    assert r.landmark_error_diag100 <= 0.5
+    # The hood moves by a quarter of the car's length; with the default damping the whole car
+    # grew (mean area ratio 1.84) and stalled at 9.4.
+    assert area["mean"] <= 1.5, area
     assert M.flipped_or_collapsed(case.vertices, r.vertices, case.triangles)["count"] == 0
