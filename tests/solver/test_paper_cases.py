@@ -1,6 +1,6 @@
 """The paper's own cases: Fig. 17c (uniform growth from one landmark), the Botsch–Sorkine
-benchmark on its real meshes, the Fig. 8 arch and the Fig. 10 beetle (Table 1 measure: landmark error on a
-bounding-box diagonal of 100).
+benchmark on its real meshes, the Fig. 8 arch and the Fig. 10 beetle (Table 1 measure:
+landmark error on a bounding-box diagonal of 100).
 
 These are the slowest solver tests (about a minute each on 2 cores); they run in `make test`.
 """
