@@ -43,19 +43,26 @@ def test_fig17c_one_landmark_grows_the_bunny_uniformly():
     assert rms < 0.01
 
 
-@needs_meshes
-@pytest.mark.parametrize("name", ["cylinder", "bar", "cactus"])  # settings in bench/cases.py
-def test_botsch_sorkine_cases_converge_onto_their_handles(name):
+def reaches_its_landmarks(name):
+    """Solve case ``name`` with its settings; assert it converges within 0.5 (diag 100) of its
+    landmarks without breaking a triangle. Returns (case, result, area ratio stats)."""
     case = C.get_case(name)
     r = run(case)
-    quality = M.flipped_or_collapsed(case.vertices, r.vertices, case.triangles)
     area = M.area_ratio_stats(case.vertices, r.vertices, case.triangles)
     print(f"{name}: landmark error {r.landmark_error_diag100:.3f} (diag 100), "
           f"{len(r.iterations) - 1} iterations, {r.total_seconds:.1f} s, {r.stop_reason}, "
           f"mean area ratio {area['mean']:.3f}")
     assert r.converged, r.stop_reason
     assert r.landmark_error_diag100 <= 0.5
+    quality = M.flipped_or_collapsed(case.vertices, r.vertices, case.triangles)
     assert quality["count"] == 0, quality
+    return case, r, area
+
+
+@needs_meshes
+@pytest.mark.parametrize("name", ["cylinder", "bar", "cactus"])  # settings in bench/cases.py
+def test_botsch_sorkine_cases_converge_onto_their_handles(name):
+    case, r, area = reaches_its_landmarks(name)
     # Large rotations, small strains (paper Fig. 12): the surface keeps its size. With β = 0
     # the bent cylinder necked down to a mean area ratio of 0.38.
     assert area["mean"] >= 0.8, area
@@ -63,30 +70,14 @@ def test_botsch_sorkine_cases_converge_onto_their_handles(name):
 
 
 def test_fig8_tube_grows_into_an_arch():
-    case = C.get_case("tube")
-    r = run(case)
-    area = M.area_ratio_stats(case.vertices, r.vertices, case.triangles)
-    dH = M.curvature_change_stats(case.vertices, r.vertices, case.triangles)
-    print(f"tube arch: landmark error {r.landmark_error_diag100:.3f} (diag 100), "
-          f"{len(r.iterations) - 1} iterations, {r.total_seconds:.1f} s, {r.stop_reason}, "
-          f"mean area ratio {area['mean']:.3f}, dH p99 {dH['p99']:.1f}")
-    assert r.converged, r.stop_reason
-    assert r.landmark_error_diag100 <= 0.5          # β = 0: 3.46, wrinkled at the lifted ring
+    # With β = 0 it wrinkled at the lifted ring and stopped at 3.46.
+    case, r, area = reaches_its_landmarks("tube")
     assert area["mean"] >= 1.1                      # the arch is longer than the tube: it grew
-    assert M.flipped_or_collapsed(case.vertices, r.vertices, case.triangles)["count"] == 0
 
 
 @needs_meshes
 def test_fig10_one_landmark_lengthens_the_beetle_without_ballooning():
-    case = C.get_case("beetle")
-    r = run(case)
-    area = M.area_ratio_stats(case.vertices, r.vertices, case.triangles)
-    print(f"beetle: landmark error {r.landmark_error_diag100:.3f} (diag 100), "
-          f"{len(r.iterations) - 1} iterations, {r.total_seconds:.1f} s, {r.stop_reason}, "
-          f"mean area ratio {area['mean']:.3f}")
-    assert r.converged, r.stop_reason
-    assert r.landmark_error_diag100 <= 0.5
     # The hood moves by a quarter of the car's length; with the default damping the whole car
     # grew (mean area ratio 1.84) and stalled at 9.4.
+    case, r, area = reaches_its_landmarks("beetle")
     assert area["mean"] <= 1.5, area
-    assert M.flipped_or_collapsed(case.vertices, r.vertices, case.triangles)["count"] == 0
