@@ -200,10 +200,8 @@ class Equilibrium:
             g = d["gradient"]
             dx, factor = self._direction(x, plastic, d, project)
             # Converged when the step is negligible, or when the Newton decrement says the energy
-            # is within ~5e-10 of its minimum (soft modes of thin shells move x but not E). The
-            # decrement can stall just above 2e-10 of E for a dozen full steps (the beetle's
-            # trials: half of them were thrown away so, at no gain in accuracy).
-            if np.abs(dx).max() < self.xtol or -(g @ dx) <= 1e-9 * abs(d["energy"]):
+            # is within ~1e-10 of its minimum (soft modes of thin shells move x but not E).
+            if np.abs(dx).max() < self.xtol or -(g @ dx) <= 2e-10 * abs(d["energy"]):
                 x = dofs.add(x, dx)
                 converged = True
                 break
