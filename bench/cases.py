@@ -323,6 +323,12 @@ def bunny_picks(V, F):
 # Case builders
 # -------------------------------------------------------------------------------------------
 
+#: Settings for edits that pull one part of an anchored shape (the cactus, the beetle, the
+#: armadillo): a small bias toward the input shape and Levenberg–Marquardt damping dominated by
+#: |p|² instead of |Lp|², so that each step puts the plastic change near where the landmarks
+#: pull instead of spreading it smoothly over every free triangle.
+LOCAL_EDIT = {"beta": 1e-4, "damping_l2": 1e4}
+
 _BS_PAPER = {"cylinder": "cylinder", "cactus": "cactus", "bar": "twist bar", "plane": None}
 # The paper sets α and β per example (Table 1). The cactus's two arms carry no landmark: with
 # β = 0 and the near-pure smoothness damping, the stretch gradient that bends the trunk is carried
@@ -346,7 +352,7 @@ _BS_PAPER = {"cylinder": "cylinder", "cactus": "cactus", "bar": "twist bar", "pl
 # sampled at every 2nd grid line: 4 failed trials in 30 iterations, error 1.4 of 100); thinning
 # it to 1% later in the solve threw the landmarks back from 1.3 to 17 (every 4th grid line).
 _BS_SETTINGS = {"cylinder": {"beta": 1e-3},
-                "cactus": {"beta": 1e-4, "damping_l2": 1e4},
+                "cactus": LOCAL_EDIT,
                 "plane": {"thickness": 0.04, "thickness_start": 0.04}}
 
 
@@ -551,13 +557,12 @@ def _beetle():
     length = float(np.ptp(V[:, 2]))
     landmarks = np.array([hood], dtype=np.int64)
     targets = V[landmarks] + np.array([0.0, 0.0, 0.25 * length])
-    # The cactus's settings, for the same reason: smoothness-only damping spreads the growth that
-    # moves the hood over the whole car, which balloons between its anchors and stalls at
-    # landmark error 9.4 (β alone, 1e-4 or 1e-3, does not stop it). L2-dominated damping keeps
-    # the stretch near the landmark: 0.24, the front lengthened.
+    # With the defaults the growth that moves the hood spreads over the whole car, which
+    # balloons between its anchors and stalls at landmark error 9.4 (β alone, 1e-4 or 1e-3,
+    # does not stop it); LOCAL_EDIT: 0.24, the front lengthened.
     return Case(
         name="beetle", vertices=V, triangles=F, landmarks=landmarks, targets=targets,
-        fixed=fixed, settings={"beta": 1e-4, "damping_l2": 1e4}, ground_truth=None,
+        fixed=fixed, settings=dict(LOCAL_EDIT), ground_truth=None,
         paper_row=dict(PAPER_TABLE1["beetle"], note="paper mesh 941 V; ours = libigl beetle "
                        "decimated to 3000 triangles"),
         description=(f"Fig. 10 beetle lengthened: libigl beetle.off decimated to {len(F)} "
@@ -603,9 +608,11 @@ def _armadillo(name="armadillo", faces=None):
     feet, hand = armadillo_picks(V, F)
     lift = 0.2 * float(np.ptp(V[:, 1]))
     mesh = f"libigl armadillo.obj decimated to {len(F)} triangles" if faces else "libigl armadillo.obj"
+    # With the defaults lifting the hand grew the whole body (volume +69%, dH p99 21.8 at 25k);
+    # LOCAL_EDIT: +26%, dH p99 8.0.
     return Case(
         name=name, vertices=V, triangles=F, landmarks=hand,
-        targets=V[hand] + np.array([0.0, lift, 0.0]), fixed=feet, settings={},
+        targets=V[hand] + np.array([0.0, lift, 0.0]), fixed=feet, settings=dict(LOCAL_EDIT),
         ground_truth=None, paper_row=None,
         description=(f"scale test: {mesh} ({len(V)} V / {len(F)} F); feet (bottom "
                      f"5%, {len(feet)} vertices) fixed; the -x hand (left-most 5%, {len(hand)} "
