@@ -433,15 +433,18 @@ def _tube():
     landmarks = ring(rings // 2)
     targets = V[landmarks] + np.array([0.0, 0.0, 1.5])
     # A bent tube, like the cylinder: with β = 0 it wrinkled at the lifted ring and stopped at
-    # landmark error 3.46 (dH p99 14.9); β = 1e-3 still lets it grow (mean area ratio 1.24) and
-    # reaches the ring (0.098, dH p99 6.1).
+    # landmark error 3.46 (dH p99 14.9). β = 1e-3 still lets it grow and reaches the ring on the
+    # auto and python paths (0.098, dH p99 6.1), but on the igl path (Eigen's factorization) its
+    # trials fail on the way and it stops at 1.70; starting from a shell twice as thick reaches
+    # 0.094 on all three (dH p99 10.6).
     return Case(
         name="tube", vertices=V, triangles=F, landmarks=landmarks, targets=targets, fixed=fixed,
-        settings={"beta": 1e-3}, ground_truth=None, paper_row=dict(PAPER_TABLE1["arch"]),
+        settings={"beta": 1e-3, "thickness_start": 0.02}, ground_truth=None,
+        paper_row=dict(PAPER_TABLE1["arch"]),
         description=("Fig. 8 arch: open tube along x (length 4, radius 0.5, 55 rings x 32 = "
                      "1760 V / 3456 F); both end rings fixed (64), the middle ring (x = 0, 32 "
                      "landmarks) lifted +1.5 along z, so the tube must grow ~25% in length to "
-                     "arch; beta = 1e-3."),
+                     "arch; beta = 1e-3, starting shell 2% thick."),
     )
 
 
