@@ -612,10 +612,13 @@ def _armadillo(name="armadillo", faces=None):
     lift = 0.2 * float(np.ptp(V[:, 1]))
     mesh = f"libigl armadillo.obj decimated to {len(F)} triangles" if faces else "libigl armadillo.obj"
     # With the defaults lifting the hand grew the whole body (volume +69%, dH p99 21.8 at 25k);
-    # LOCAL_EDIT: +26%, dH p99 8.0.
+    # LOCAL_EDIT: +26%, dH p99 8.0. The full mesh keeps the defaults (0.091 in 10 iterations):
+    # with LOCAL_EDIT it crawled (0.50 after 11 iterations and 25 min, steps of 2e-3), past the
+    # bench's timeout.
     return Case(
         name=name, vertices=V, triangles=F, landmarks=hand,
-        targets=V[hand] + np.array([0.0, lift, 0.0]), fixed=feet, settings=dict(LOCAL_EDIT),
+        targets=V[hand] + np.array([0.0, lift, 0.0]), fixed=feet,
+        settings=dict(LOCAL_EDIT) if faces else {},
         ground_truth=None, paper_row=None,
         description=(f"scale test: {mesh} ({len(V)} V / {len(F)} F); feet (bottom "
                      f"5%, {len(feet)} vertices) fixed; the -x hand (left-most 5%, {len(hand)} "
