@@ -323,7 +323,7 @@ def bunny_picks(V, F):
 # Case builders
 # -------------------------------------------------------------------------------------------
 
-#: Settings for edits that pull one part of an anchored shape (the cactus, the beetle, the
+#: Settings for edits that pull one part of an anchored shape (the cactus, the beetle, the 25k
 #: armadillo): a small bias toward the input shape and Levenberg–Marquardt damping dominated by
 #: |p|² instead of |Lp|², so that each step puts the plastic change near where the landmarks
 #: pull instead of spreading it smoothly over every free triangle.
