@@ -65,10 +65,11 @@ test-np2: $(VENV_NP2)/.requirements
 	PLASTIC_DEFORM_BACKEND=python $(VENV_NP2)/bin/python -m pytest -q tests/solver
 
 # Every case, ours + the peers (needs requirements/bench.txt), then the dH histograms and the
-# side-by-side renders (bench/results/plots/, bench/results/renders/).
+# side-by-side renders (bench/results/plots/, bench/results/renders/). The timeout is per case and
+# method: the elastic shell's two variants on the plane take about 58 min together.
 bench: $(VENV)/.requirements
 	$(VENV)/bin/pip install --quiet --disable-pip-version-check -r requirements/bench.txt
-	$(VENV)/bin/python bench/run.py --save-vertices
+	$(VENV)/bin/python bench/run.py --save-vertices --timeout 5400
 	$(VENV)/bin/python bench/plots.py
 	$(VENV)/bin/python bench/render.py
 

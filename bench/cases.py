@@ -392,6 +392,53 @@ def _bunny(name, ears):
     )
 
 
+def bunny_ears_picks(V, F):
+    """Fig. 17l picks on libigl's ``bunny.off``: the ears are the two components of the top 20% of
+    the height (as in :func:`bunny_picks`), each with its tip (highest vertex) and its base (its
+    vertices within 2% of the height above that cut); ``held`` is every vertex below the bases'
+    top, the whole body.
+
+    Returns ``(tips (2,), bases [(r,), (r,)], held (h,))``, ears in :func:`bunny_picks`' order
+    (left, right)."""
+    lo, hi = V.min(0), V.max(0)
+    cut, band = lo[1] + 0.80 * (hi - lo)[1], 0.02 * (hi - lo)[1]
+    ears = sorted(_components(F, len(V), np.flatnonzero(V[:, 1] > cut))[:2],
+                  key=lambda c: -V[c, 2].mean())
+    tips = np.array([e[np.argmax(V[e, 1])] for e in ears], dtype=np.int64)
+    bases = [np.sort(e[V[e, 1] < cut + band]) for e in ears]
+    return tips, bases, np.flatnonzero(V[:, 1] < cut + band)
+
+
+# The paper holds dots at the bottom and at the ear bases. Holding only those (the bottom 2% and
+# the base rings) the free body collapsed with the defaults (volume -78%) and with LOCAL_EDIT
+# stopped at 1.05 with the iteration cap (30 degrees), so the whole body is held: the case is the
+# ears' bend and stretch. A 60 degree turn (a 120 degree arc) stops at 2.9 even without stretch.
+# LOCAL_EDIT: 0.041 and no broken triangle; the defaults reach 0.034 but flip 4 triangles.
+def _bunny_ears(degrees=30.0, stretch=1.5):
+    """Fig. 17l: both ears bent forward and stretched at once, the body held. Each tip's target
+    is its base center plus ``stretch`` x the base-to-tip chord, turned by ``degrees`` toward the
+    front (-x) in the plane of the chord and the front (an arc of about twice that angle)."""
+    V, F = load_mesh("libigl_tutorial_data/bunny.off")
+    tips, bases, held = bunny_ears_picks(V, F)
+    t, front = np.radians(degrees), np.array([-1.0, 0.0, 0.0])
+    targets = []
+    for tip, base in zip(tips, bases):
+        center = V[base].mean(0)
+        chord = V[tip] - center
+        a = chord / np.linalg.norm(chord)
+        f = front - (front @ a) * a                    # the front, normal to the chord
+        f /= np.linalg.norm(f)
+        targets.append(center + stretch * np.linalg.norm(chord) * (np.cos(t) * a + np.sin(t) * f))
+    return Case(
+        name="bunny_ears", vertices=V, triangles=F, landmarks=tips, targets=np.array(targets),
+        fixed=held, settings=dict(LOCAL_EDIT), ground_truth=None, paper_row=None,
+        description=(f"Fig. 17l: libigl bunny.off, everything below the ears' bases held "
+                     f"({len(held)} vertices); both ear tips {tips.tolist()} moved to {stretch}x "
+                     f"their base-to-tip chord turned {degrees:g} degrees forward (bend and "
+                     f"stretch at once)."),
+    )
+
+
 def _sphere():
     V, F = icosphere(3, 1.0)
     axes = [int(np.argmax(V[:, 0])), int(np.argmin(V[:, 0])), int(np.argmax(V[:, 1])),
@@ -632,6 +679,7 @@ _BUILDERS = {
     "tube": _tube,
     "bunny_grow": lambda: _bunny("bunny_grow", ["left_ear"]),
     "bunny_grow2": lambda: _bunny("bunny_grow2", ["left_ear", "right_ear"]),
+    "bunny_ears": _bunny_ears,
     "cylinder": lambda: _botsch_sorkine("cylinder"),
     "cactus": lambda: _botsch_sorkine("cactus"),
     "bar": lambda: _botsch_sorkine("bar"),

@@ -334,7 +334,7 @@ LM_OK = 1.0
 
 #: cases with large strains, where ours must beat every peer's dH p99 (issue 6). The
 #: Botsch-Sorkine cylinder, cactus and bar are large-rotation, small-strain edits (paper Fig. 12).
-LARGE_STRAIN = ("squarespike", "sphere", "tube", "bunny_grow", "bunny_grow2")
+LARGE_STRAIN = ("squarespike", "sphere", "tube", "bunny_grow", "bunny_grow2", "bunny_ears")
 
 #: the peers whose total time ours is compared against (issue 6).
 TIME_PEERS = ("arap", "laplacian")

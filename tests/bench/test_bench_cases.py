@@ -128,6 +128,23 @@ def test_bunny_grow(name, ears):
     assert M.relative_volume_change(V, c.ground_truth, c.triangles) == pytest.approx(1.5 ** 3 - 1)
 
 
+@needs_meshes
+def test_bunny_ears():
+    c = C.get_case("bunny_ears")
+    _check_case(c)
+    V = c.vertices
+    lo, hi = V.min(0), V.max(0)
+    assert c.landmarks.tolist() == [1271, 1207]                     # the same ear tips
+    free = np.setdiff1d(np.arange(len(V)), c.fixed)
+    assert V[free, 1].min() > lo[1] + 0.8 * (hi - lo)[1]            # only the ears are free
+    tips, bases, _ = C.bunny_ears_picks(V, c.triangles)
+    for tip, base, target in zip(tips, bases, c.targets):
+        chord, moved = V[tip] - V[base].mean(0), target - V[base].mean(0)
+        assert np.linalg.norm(moved) == pytest.approx(1.5 * np.linalg.norm(chord))
+        turn = np.degrees(np.arccos(chord @ moved / np.linalg.norm(chord) / np.linalg.norm(moved)))
+        assert turn == pytest.approx(30.0) and moved[0] < chord[0]  # turned 30 degrees, forward
+
+
 def test_registry():
     assert set(C.QUICK) <= set(C.CASES)
     with pytest.raises(KeyError):
