@@ -179,7 +179,8 @@ def peer_markdown(results):
              "landmark penalty; bending ratio 1 and 1e3). Each peer's row is its best swept "
              "variant: lowest dH p99 among variants within landmark error 1 (diag 100), else the "
              "closest to the landmarks. Time ratio = our total seconds / the peer's (setup + "
-             "solve); `same run` says whether both were measured in one `bench/run.py` call.",
+             "solve); `same run` says whether ours, ARAP and Laplacian Deform were measured in "
+             "one `bench/run.py` call.",
              "dH target (large-strain cases): our dH p99 below every peer that reaches the "
              "landmarks (error <= 1); 'vs all' also counts peers that stop short.", "",
              "| case | ours dH p99 | lowest peer dH p99 (reaching landmarks) | dH target | vs all "
@@ -209,7 +210,7 @@ def peer_markdown(results):
                      + (f"{_f(low[1])} ({low[0]})" if low else "-")
                      + f" | {target} | {vs_all} | {gt_cell} | {_f(ratio.get('arap'))} | "
                      f"{_f(ratio.get('laplacian'))} | "
-                     f"{'yes' if same and all(same.values()) else 'no'} | "
+                     f"{'yes' if all(same.get(m) for m in ('arap', 'laplacian')) else 'no'} | "
                      f"[png](plots/{d['case']}_dH.png) |")
     notes = [(d["case"], (d.get("comparison") or {}).get("targets", {})
               .get("dH_p99_below_every_peer", {}).get("note")) for d in with_peers]

@@ -1,6 +1,6 @@
 """The paper's own cases: Fig. 17c (uniform growth from one landmark), the Botsch–Sorkine
-benchmark on its real meshes, the Fig. 8 arch and the Fig. 10 beetle (Table 1 measure:
-landmark error on a bounding-box diagonal of 100).
+benchmark on its real meshes, the Fig. 8 arch, the Fig. 10 beetle and the Fig. 17l ears (Table 1
+measure: landmark error on a bounding-box diagonal of 100).
 
 These are the slowest solver tests (about a minute each on 2 cores); they run in `make test`.
 """
@@ -81,3 +81,12 @@ def test_fig10_one_landmark_lengthens_the_beetle_without_ballooning():
     # grew (mean area ratio 1.84) and stalled at 9.4.
     case, r, area = reaches_its_landmarks("beetle")
     assert area["mean"] <= 1.5, area
+
+
+@needs_meshes
+def test_fig17l_both_ears_bend_and_stretch():
+    # Both tips to 1.5x their chord turned 30 degrees forward, the body held: the ears must grow.
+    case, r, _ = reaches_its_landmarks("bunny_ears")
+    ears = np.isin(case.triangles, np.setdiff1d(np.arange(case.n_vertices), case.fixed)).any(1)
+    grown = M.area_ratio_stats(case.vertices, r.vertices, case.triangles[ears])
+    assert grown["mean"] >= 1.5, grown
