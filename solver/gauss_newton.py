@@ -35,6 +35,8 @@ log = logging.getLogger(__name__)
 PHI_FLOOR = 1e-20     # Φ of a normalized mesh below which only round-off is left
 STILL = 1e-6          # a step that would move no vertex more than this (diagonal 1) once the
                       # landmarks are reached is not taken: the shape is final
+THINNING_NEWTON = 20  # Newton steps for the equilibrium of a thinner shell: it converges in ~8
+                      # (bunny), or creeps along a buckling mode (the tube: 60 steps, 22 s, fails)
 
 
 @dataclass
@@ -498,7 +500,7 @@ class GaussNewton:
         while self._thinner():
             h_old = shell.thickness
             shell.set_thickness(max(h_old / 2, self.pb.thickness))
-            eq = self.equilibrium(state.p, state.x, cancel=cancel)
+            eq = self.equilibrium(state.p, state.x, max_iters=THINNING_NEWTON, cancel=cancel)
             if eq is not None:
                 log.debug("thickness -> %.2e", shell.thickness)
                 return State(state.p, eq, state.motions)
