@@ -35,7 +35,8 @@ class Settings:
         more and smooths. It is never below ``thickness_floor`` mean edge lengths: a shell much
         thinner than its triangles is floppy and the solve stalls.
     thickness_start: the solve starts with this thicker shell, which does not buckle on the way
-        through large rotations, and halves it down to ``thickness`` as progress stalls.
+        through large rotations, and halves it down to ``thickness`` as progress stalls (a
+        halving without an equilibrium is not taken; ``messages`` says so).
     landmark_tolerance: landmark distance (bounding-box diagonal = 100) that counts as reached.
     """
     alpha: float = 1e-6
