@@ -309,14 +309,21 @@ def bunny_picks(V, F):
         raise ValueError("bunny foot pick: front paws not separated")
     left_paw = max(paws[:2], key=lambda c: V[c, 2].mean())
     foot = int(left_paw[np.argmin(V[left_paw, 1])])
-    top = np.flatnonzero(V[:, 1] > lo[1] + 0.80 * ext[1])
-    ears = _components(F, len(V), top)
+    left_ear, right_ear = (int(e[np.argmax(V[e, 1])]) for e in _bunny_ears(V, F))
+    return {"foot": foot, "left_ear": left_ear, "right_ear": right_ear}
+
+
+EAR_CUT = 0.80        # the bunny's ears are what lies above this fraction of its height
+
+
+def _bunny_ears(V, F):
+    """The bunny's two ears: the connected components of the vertices above ``EAR_CUT`` of the
+    height, left (larger mean z) first."""
+    lo, hi = V.min(0), V.max(0)
+    ears = _components(F, len(V), np.flatnonzero(V[:, 1] > lo[1] + EAR_CUT * (hi - lo)[1]))
     if len(ears) < 2:
         raise ValueError("bunny ear pick: ears not separated")
-    ears = sorted(ears[:2], key=lambda c: V[c, 2].mean())
-    right_ear = int(ears[0][np.argmax(V[ears[0], 1])])
-    left_ear = int(ears[1][np.argmax(V[ears[1], 1])])
-    return {"foot": foot, "left_ear": left_ear, "right_ear": right_ear}
+    return sorted(ears[:2], key=lambda c: -V[c, 2].mean())
 
 
 # -------------------------------------------------------------------------------------------
@@ -401,9 +408,8 @@ def bunny_ears_picks(V, F):
     Returns ``(tips (2,), bases [(r,), (r,)], held (h,))``, ears in :func:`bunny_picks`' order
     (left, right)."""
     lo, hi = V.min(0), V.max(0)
-    cut, band = lo[1] + 0.80 * (hi - lo)[1], 0.02 * (hi - lo)[1]
-    ears = sorted(_components(F, len(V), np.flatnonzero(V[:, 1] > cut))[:2],
-                  key=lambda c: -V[c, 2].mean())
+    cut, band = lo[1] + EAR_CUT * (hi - lo)[1], 0.02 * (hi - lo)[1]
+    ears = _bunny_ears(V, F)
     tips = np.array([e[np.argmax(V[e, 1])] for e in ears], dtype=np.int64)
     bases = [np.sort(e[V[e, 1] < cut + band]) for e in ears]
     return tips, bases, np.flatnonzero(V[:, 1] < cut + band)
@@ -414,7 +420,7 @@ def bunny_ears_picks(V, F):
 # stopped at 1.05 with the iteration cap (30 degrees), so the whole body is held: the case is the
 # ears' bend and stretch. A 60 degree turn (a 120 degree arc) stops at 2.9 even without stretch.
 # LOCAL_EDIT: 0.041 and no broken triangle; the defaults reach 0.034 but flip 4 triangles.
-def _bunny_ears(degrees=30.0, stretch=1.5):
+def _bunny_ears_case(degrees=30.0, stretch=1.5):
     """Fig. 17l: both ears bent forward and stretched at once, the body held. Each tip's target
     is its base center plus ``stretch`` x the base-to-tip chord, turned by ``degrees`` toward the
     front (-x) in the plane of the chord and the front (an arc of about twice that angle)."""
@@ -679,7 +685,7 @@ _BUILDERS = {
     "tube": _tube,
     "bunny_grow": lambda: _bunny("bunny_grow", ["left_ear"]),
     "bunny_grow2": lambda: _bunny("bunny_grow2", ["left_ear", "right_ear"]),
-    "bunny_ears": _bunny_ears,
+    "bunny_ears": _bunny_ears_case,
     "cylinder": lambda: _botsch_sorkine("cylinder"),
     "cactus": lambda: _botsch_sorkine("cactus"),
     "bar": lambda: _botsch_sorkine("bar"),
