@@ -12,10 +12,15 @@ from .backend import get_backend
 from .equilibrium import rigid_gauge
 from .errors import SolverError
 from .gauss_newton import GaussNewton, Timings
+from .locality import check_protect, locality
+from .loose import bind, follow
 from .mesh import check_geometry, check_landmarks
 from .plasticity import identity_plasticity
 from .reuse import Reuse, fingerprint
 from .shell import Dofs, Shell
+
+
+MODE_BETA = {"edit": 0.1, "grow": 0.0}   # starting bias per mode (Settings.beta = None)
 
 
 @dataclass(frozen=True)
@@ -28,8 +33,19 @@ class Settings:
         stalls (Φ decreases by less than ``continuation`` in an iteration), down to
         ``alpha_min``: the floor trades landmark accuracy for smoothness. With no stage left, the
         solve stops when landmarks are reached or Φ decreases by less than ``tolerance``.
-    beta: bias toward the input shape (|p − p0|²). 0 lets the shape grow or shrink freely
-        (uniform scaling costs nothing); higher keeps more of the original proportions.
+    mode: ``"edit"`` (default): the least plastic change that reaches the landmarks; the bias
+        toward the input is weighted by distance from the pulled landmarks (``locality.py``).
+        Only while the landmarks are not reached, its cheap region widens, then the bias is
+        relaxed tenfold down to ``beta_min``: the rest of the shape keeps its size and form. ``"grow"``: free growth (β = 0 unless set),
+        e.g. a whole part scaled up from two landmarks.
+    beta: bias toward the input shape (|p − p0|²); None takes the mode's (edit 0.1, grow 0).
+        0 lets the shape grow or shrink freely (uniform scaling costs nothing); higher keeps
+        more of the original proportions. In ``edit`` mode this is the starting bias.
+    falloff: plastic change only within this distance of the pulled landmarks (fraction of the
+        bounding-box diagonal, straight-line), blending smoothly into the untouched rest over
+        its outer two thirds; 0 = everywhere.
+    follow_loose_parts: a part with no landmark and no anchor (eyes, buttons) moves with the
+        surface nearest to it (rigidly in ``edit``, with its scale in ``grow``); off: it stays.
     thickness: shell thickness h of the result. Thinner follows the plastic stretch more
         exactly (uniform growth gives the exactly scaled shape as h → 0); thicker resists bending
         more and smooths. It is never below ``thickness_floor`` mean edge lengths: a shell much
@@ -41,7 +57,11 @@ class Settings:
     """
     alpha: float = 1e-6
     alpha_min: float = 1e-8
-    beta: float = 0.0
+    mode: str = "edit"
+    beta: float = None
+    beta_min: float = 1e-5
+    falloff: float = 0.0
+    follow_loose_parts: bool = True
     thickness: float = 0.01
     thickness_start: float = 0.01
     thickness_floor: float = 0.15
@@ -61,6 +81,20 @@ class Settings:
     prealign: bool = True              # shape matching of free rigid motions before iterating
     backend: str = "auto"
 
+    def __post_init__(self):
+        if self.mode not in MODE_BETA:
+            raise SolverError(f"unknown mode {self.mode!r}: 'edit' or 'grow'")
+        for name in ("beta", "beta_min", "falloff", "alpha", "alpha_min"):
+            value = getattr(self, name)
+            if value is not None and not (isinstance(value, (int, float)) and np.isfinite(value)
+                                          and value >= 0):
+                raise SolverError(f"setting {name!r} must be a number >= 0, got {value!r}")
+
+    @property
+    def bias(self):
+        """β in use at the start: the explicit ``beta``, else the mode's."""
+        return MODE_BETA[self.mode] if self.beta is None else float(self.beta)
+
     @classmethod
     def field_names(cls):
         return [f.name for f in dataclasses.fields(cls)]
@@ -77,22 +111,25 @@ class PlasticState:
     """Per-triangle plastic DoFs: stretch ``s`` (m, 3) = (U00, U01, U11) and rotation ``theta`` (m, 3).
 
     A warm start from this state resumes where its solve ended: ``vertices`` (n, 3), the shape it
-    produced (thin shells have several equilibria: this picks the same one), and the ``alpha`` and
-    ``thickness`` its continuation reached (see :class:`Settings`). All three are optional.
+    produced (thin shells have several equilibria: this picks the same one), and the ``alpha``,
+    ``thickness``, ``beta`` and ``spread`` (of an edit's cheap region, ``locality.py``) its
+    continuation reached (see :class:`Settings`). All are optional.
     """
     s: np.ndarray
     theta: np.ndarray
     alpha: float = None
     thickness: float = None
     vertices: np.ndarray = None
+    beta: float = None
+    spread: float = None
 
     def as_array(self):
         return np.concatenate([self.s, self.theta], axis=1)
 
     @classmethod
-    def from_array(cls, a, alpha=None, thickness=None, vertices=None):
+    def from_array(cls, a, alpha=None, thickness=None, vertices=None, beta=None, spread=None):
         a = np.asarray(a, dtype=np.float64).reshape(-1, 6)
-        return cls(a[:, :3].copy(), a[:, 3:].copy(), alpha, thickness, vertices)
+        return cls(a[:, :3].copy(), a[:, 3:].copy(), alpha, thickness, vertices, beta, spread)
 
     @classmethod
     def identity(cls, m):
@@ -134,7 +171,7 @@ class Problem:
     landmark selection and weights, and the rigid DoFs of components the anchors do not pin."""
 
     def __init__(self, X, topology, landmarks, targets, weights, fixed, settings, scale, messages,
-                 reuse):
+                 reuse, protect):
         n = len(X)
         self.X, self.landmarks, self.targets, self.messages = X, landmarks, targets, messages
         self.face_component = topology.face_component
@@ -147,13 +184,14 @@ class Problem:
         is_anchor = np.zeros(n, bool)
         is_anchor[fixed] = True
         lm_comp = topology.vertex_component[landmarks]
+        loose = []
         for c in range(topology.n_components):
             verts = np.flatnonzero(topology.vertex_component == c)
             anchors = verts[is_anchor[verts]]
             mine = lm_comp == c
             if not mine.any():
                 if not len(anchors):
-                    messages.append(f"part {c} ({len(verts)} vertices) has no landmark or anchor: left in place")
+                    loose.append(c)
                 fixed_mask[verts] = True
                 continue
             pins, rigid = rigid_gauge(X, verts, anchors)
@@ -167,6 +205,17 @@ class Problem:
                         "one anchor" if len(anchors) else "no anchor")
                 messages.append(f"part {c} has {free}: its placement is solved as a rigid motion")
         self.n_rigid = sum(g.size for g in self.rigid)
+        solved = set(range(topology.n_components)) - set(loose)
+        self.bindings = (bind(X, topology.vertex_component, loose, solved)
+                         if settings.follow_loose_parts else [])
+        hosts = {b.vertices[0]: b.host for b in self.bindings}
+        for c in loose:
+            verts = np.flatnonzero(topology.vertex_component == c)
+            host = hosts.get(verts[0])
+            messages.append(f"part {c} ({len(verts)} vertices) has no landmark or anchor: "
+                            + ("left in place" if host is None else f"follows part {host}"))
+        self.locality = locality(X, topology.faces, landmarks, targets, settings.mode,
+                                 settings.falloff, protect)
         # Vertices that cannot move: their input coordinates are returned bit for bit.
         self.stationary = fixed_mask.all(axis=1)
         for g in self.rigid:
@@ -220,9 +269,10 @@ class Setup:
 
 
 def prepare(vertices, triangles, landmarks, targets, fixed=(), settings=None, weights=None,
-            reuse=None):
+            reuse=None, protect=None):
     """Validate input and build the normalized problem (raises SolverError on bad input).
-    ``reuse``: a :class:`~.reuse.Reuse` holding pieces of earlier solves on the same mesh."""
+    ``reuse``: a :class:`~.reuse.Reuse` holding pieces of earlier solves on the same mesh;
+    ``protect``: per-vertex weights in [0, 1] (see :func:`solve`)."""
     settings = settings or Settings()
     reuse = reuse if reuse is not None else Reuse()
     backend = get_backend(settings.backend)
@@ -233,6 +283,7 @@ def prepare(vertices, triangles, landmarks, targets, fixed=(), settings=None, we
                          lambda: backend.topology(triangles, len(vertices)))
     landmarks, targets, fixed, weights = check_landmarks(
         len(vertices), landmarks, targets, fixed, weights, referenced=topology.referenced)
+    protect = check_protect(len(vertices), protect)
     messages = []
     if len(topology.nonmanifold_vertices):
         messages.append(f"{len(topology.nonmanifold_vertices)} non-manifold vertices (bowties)")
@@ -242,13 +293,13 @@ def prepare(vertices, triangles, landmarks, targets, fixed=(), settings=None, we
     X = (vertices - center) / scale
     X[~topology.referenced] = 0.0
     problem = Problem(X, topology, landmarks, (targets - center) / scale, weights, fixed, settings,
-                      scale, messages, reuse)
+                      scale, messages, reuse, protect)
     gn = GaussNewton(problem, settings, backend, Timings(), reuse)
     return Setup(vertices, landmarks, targets, topology, center, scale, problem, gn, backend, messages)
 
 
 def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, *,
-          progress=None, cancel=None, warm_start=None, weights=None, reuse=None):
+          progress=None, cancel=None, warm_start=None, weights=None, reuse=None, protect=None):
     """Deform a triangle mesh so landmark vertices reach their targets (Wen, Wang, Barbič).
 
     vertices (n, 3), triangles (m, 3) consistently oriented; landmarks (k,) vertex indices with
@@ -257,36 +308,44 @@ def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, *,
     cancel is a threading.Event or a callable returning True to stop (the best iterate so far is
     returned with ``cancelled=True``); warm_start is a :class:`PlasticState` on the same triangles;
     reuse is a :class:`~.reuse.Reuse` shared by successive solves on one mesh (the result is the
-    same, the set-up and regularizer factors are not rebuilt).
+    same, the set-up and regularizer factors are not rebuilt); protect is ``[[vertex, weight],
+    ...]`` or an (n,) array of weights in [0, 1] that keep a region's plastic state at the input
+    (1: held exactly; faces take the mean of their vertices).
     Raises :class:`SolverError` (MeshError, LandmarkError) on bad input.
     """
     start = time.perf_counter()
     settings = settings or Settings()
     reuse = reuse if reuse is not None else Reuse()
     kept = Counter(reuse.hits)
-    setup = prepare(vertices, triangles, landmarks, targets, fixed, settings, weights, reuse)
+    setup = prepare(vertices, triangles, landmarks, targets, fixed, settings, weights, reuse,
+                    protect)
     gn, topology = setup.gn, setup.topology
     vertices, landmarks, targets = setup.vertices, setup.landmarks, setup.targets
     center, scale, m = setup.center, setup.scale, len(topology.faces)
     if warm_start is not None and warm_start.as_array().shape != (m, 6):
         raise SolverError(f"warm start has {len(warm_start.s)} triangles, the mesh has {m}")
     timings = gn.timings
-    X = setup.problem.X
+    X = X0 = setup.problem.X
+    bound = np.zeros(len(vertices), bool)
+    for b in setup.problem.bindings:
+        bound[b.vertices] = True
     if warm_start is not None:
-        gn.resume(warm_start.alpha, warm_start.thickness)
+        gn.resume(warm_start.alpha, warm_start.thickness, warm_start.beta, warm_start.spread)
         if warm_start.vertices is not None:
             if np.shape(warm_start.vertices) != vertices.shape:
                 raise SolverError(f"warm start has {len(warm_start.vertices)} vertices, the mesh has {len(vertices)}")
             X = np.where(setup.problem.stationary[:, None], X, (warm_start.vertices - center) / scale)
     timings.add("setup", start)
     p0 = (warm_start.as_array() if warm_start is not None else identity_plasticity(m)).ravel()
+    p0 = np.where(gn.free, p0, gn.p0)            # frozen faces start (and stay) at the input
     clock = lambda: time.perf_counter() - start  # noqa: E731
 
-    still = setup.problem.stationary
+    still, bindings = setup.problem.stationary, setup.problem.bindings
+    scaled = settings.mode == "grow"
 
     def output(x):
-        out = x * scale + center
-        out[still] = vertices[still]
+        out = follow(X0, x, bindings, scaled) * scale + center
+        out[still & ~bound] = vertices[still & ~bound]
         return out
 
     def report(iteration, x):
@@ -301,7 +360,8 @@ def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, *,
         out = output(gn.positions(state.x, state.motions))
         p = state.p
     err = np.linalg.norm(out[landmarks] - targets, axis=1).max() * 100.0 / scale
-    plastic = PlasticState.from_array(p, gn.alpha, setup.problem.shell.thickness, out.copy())
+    plastic = PlasticState.from_array(p, gn.alpha, setup.problem.shell.thickness, out.copy(),
+                                      gn.beta, gn.spread)
     for name, n in (reuse.hits - kept).items():
         timings.count("reused_" + name, n)
     return SolveResult(out, plastic, history, converged, cancelled, reason,

@@ -1,9 +1,11 @@
 """Outer problem: smooth plasticity that brings landmarks to their targets (paper Sec. 4.2; DESIGN §8).
 
-    Φ(p, ρ) = |r|²,  r = [ √w_ℓ (x_ℓ(p, ρ) − d_ℓ) ;  √α L p ;  √β √D (p − p0) ]
+    Φ(p, ρ) = |r|²,  r = [ √w_ℓ (x_ℓ(p, ρ) − d_ℓ) ;  √α L p ;  √(β D_r + D_h) (p − p0) ]
 
 ``x(p, ρ)`` is the equilibrium x̃(p) moved by the rigid DoFs ρ of components the anchors do not
-pin. Landmark weights are normalized to sum 1; L and D are area-weighted (``laplacian.py``).
+pin. Landmark weights are normalized to sum 1; L and D are area-weighted (``laplacian.py``);
+D_r = D · relaxed and D_h = D · held carry the per-face bias of ``locality.py``, and the DoFs of
+frozen faces are left out of every step (they stay at p0).
 
 Each iteration solves the Levenberg–Marquardt system ``(JᵀJ + μ D_μ) z = −Jᵀ r`` by preconditioned
 CG, with ``A + μ D_μ`` (A = αLᵀL + βD) as preconditioner, so CG needs at most rank(G) + 1
@@ -28,13 +30,16 @@ from .backend import SingularMatrix
 from .equilibrium import Equilibrium
 from .errors import SolverError
 from .laplacian import bias_weights, plastic_laplacian
+from .locality import SPREAD
 from .plasticity import identity_plasticity
+from .reuse import fingerprint
 
 log = logging.getLogger(__name__)
 
 PHI_FLOOR = 1e-20     # Φ of a normalized mesh below which only round-off is left
 STILL = 1e-6          # a step that would move no vertex more than this (diagonal 1) once the
                       # landmarks are reached is not taken: the shape is final
+FROZEN = 1e8          # bias on frozen DoFs in A: P⁻¹ then barely couples them to the free ones
 THINNING_NEWTON = 20  # Newton steps for the equilibrium of a thinner shell: it converges in ~8
                       # (bunny), or creeps along a buckling mode (the tube: 60 steps, 22 s, fails)
 
@@ -156,7 +161,12 @@ class GaussNewton:
         self.p0 = identity_plasticity(len(rest.faces)).ravel()
         self._reuse, self._metric_key = reuse, (problem.shell_key, settings.damping_l2)
         self.L, self.D, self.LtL, self.M = reuse.get("metric", self._metric_key, self._metric)
-        self.set_alpha(settings.alpha)
+        self.where = where = problem.locality
+        self.free = where.free_dofs
+        self.D_held = self.D * np.repeat(where.held, 6) + FROZEN * self.D * ~self.free
+        self._locality_key = fingerprint(where.distance, where.radii, where.held, where.frozen)
+        self.alpha, self.beta, self.spread = settings.alpha, settings.bias, 1.0
+        self._set_regularizer()
         self.eq = Equilibrium(problem.shell, backend, timings, max_iters=settings.max_newton)
         # The last solve's final equilibrium (with its factor and B): a warm start from that
         # solve's result begins exactly there, so its first Newton solve is skipped.
@@ -172,13 +182,27 @@ class GaussNewton:
         # not see), so damped steps stay smooth whatever the current α; uniform growth is cheap.
         return L, D, LtL, (LtL + self.settings.damping_l2 * sp.diags(D)).tocsr()
 
+    def _set_regularizer(self):
+        """A = αLᵀL + diag(β D_r + D_h) for the α, β and spread in use (continuation changes
+        them); D_r = D · relaxed(spread)."""
+        relaxed = np.repeat(self.where.relaxed(self.spread), 6)
+        self.bias = self.beta * self.D * relaxed + self.D_held
+        self.A = (self.alpha * self.LtL + sp.diags(self.bias)).tocsr()
+        # Factors of A + μ M per μ decade, kept for the next solve at the same α and bias.
+        self._precond = self._reuse.get(
+            "regularizer", (self._metric_key, self.backend.name, self.alpha, self.beta,
+                            self.spread, self._locality_key), dict)
+
     def set_alpha(self, alpha):
         """Smoothness weight in use; lowered during the solve while landmarks are not reached."""
         self.alpha = alpha
-        self.A = (alpha * self.LtL + self.settings.beta * sp.diags(self.D)).tocsr()
-        # Factors of A + μ M per μ decade, kept for the next solve at the same α.
-        self._precond = self._reuse.get(
-            "regularizer", (self._metric_key, self.backend.name, alpha, self.settings.beta), dict)
+        self._set_regularizer()
+
+    def set_bias(self, beta, spread):
+        """Bias in use and the spread of its cheap region (``edit`` mode relaxes both while
+        landmarks are not reached)."""
+        self.beta, self.spread = beta, spread
+        self._set_regularizer()
 
     # -- residual ------------------------------------------------------------------------------
 
@@ -190,11 +214,11 @@ class GaussNewton:
         return out
 
     def residual(self, p, x, motions):
-        pb, s = self.pb, self.settings
+        pb = self.pb
         y = self.positions(x, motions)
         r_l = pb.sqrt_w[:, None] * (y[pb.landmarks] - pb.targets)
         r_L = np.sqrt(self.alpha) * (self.L @ p)
-        r_b = np.sqrt(s.beta * self.D) * (p - self.p0)
+        r_b = np.sqrt(self.bias * self.free) * (p - self.p0)
         return r_l.ravel(), r_L, r_b
 
     @staticmethod
@@ -254,12 +278,12 @@ class GaussNewton:
 
     def gradient(self, state, residual, J_lT=None):
         """Jᵀ r = ½ ∇Φ over (p, rigid DoFs), with the implicit-function Jacobian dx̃/dp = −K⁻¹B."""
-        s = self.settings
         J_lT = J_lT or self._landmark_transpose(state, *self._landmark_operators(state))
         r_l, r_L, r_b = residual
         grad = J_lT(r_l)
         n_p = len(self.p0)
-        grad[:n_p] += np.sqrt(self.alpha) * (self.L.T @ r_L) + np.sqrt(s.beta * self.D) * r_b
+        grad[:n_p] += np.sqrt(self.alpha) * (self.L.T @ r_L) + np.sqrt(self.bias * self.free) * r_b
+        grad[:n_p] *= self.free
         return grad
 
     @staticmethod
@@ -281,25 +305,30 @@ class GaussNewton:
         Cq, Jr = self._landmark_operators(state)
         r_l, r_L, r_b = residual
         n_p, n_r = len(self.p0), pb.n_rigid
-        sa, sb = np.sqrt(self.alpha), np.sqrt(s.beta * self.D)
+        sa, sb = np.sqrt(self.alpha), np.sqrt(self.bias * self.free)
+        free = np.concatenate([self.free, np.ones(n_r, bool)])
         P = self._preconditioner(mu)
         t0 = time.perf_counter()
         explicit = Cq.shape[0] <= self.explicit_rows and Cq.shape[0] < self._implicit_cg
         if explicit:
-            J = np.hstack([-(B.T @ Kf.solve(Cq.T.toarray())).T, Jr])    # (3k, 6m + n_rigid)
+            J = np.hstack([-(B.T @ Kf.solve(Cq.T.toarray())).T, Jr]) * free  # (3k, 6m + n_rigid)
             J_l, J_lT = J.__matmul__, J.T.__matmul__
-            precond = self._woodbury(P, mu, J, n_p)
+            woodbury = self._woodbury(P, mu, J, n_p)
+            precond = lambda v: woodbury(v) * free  # noqa: E731
         else:
             J_l = lambda z: Cq @ -Kf.solve(B @ z[:n_p]) + Jr @ z[n_p:]  # noqa: E731
             J_lT = self._landmark_transpose(state, Cq, Jr)
             Pr = np.linalg.inv(Jr.T @ Jr + mu * np.eye(n_r))
-            precond = lambda v: np.concatenate([P.solve(v[:n_p]), Pr @ v[n_p:]])  # noqa: E731
+            precond = lambda v: np.concatenate([P.solve(v[:n_p]), Pr @ v[n_p:]]) * free  # noqa: E731
 
         def H(z):
+            # Frozen DoFs stay 0 in every CG iterate: their rows are masked out here and in the
+            # gradient and preconditioner (A's large diagonal there keeps P⁻¹ close to the
+            # inverse of the free block).
             out = J_lT(J_l(z))
             out[:n_p] += self.A @ z[:n_p] + mu * (self.M @ z[:n_p])
             out[n_p:] += mu * z[n_p:]
-            return out
+            return out * free
 
         grad = self.gradient(state, residual, J_lT)
         z, iters = _pcg(H, -grad, precond, s.cg_tolerance, s.cg_max_iters, cancel)
@@ -316,7 +345,8 @@ class GaussNewton:
             dy = -Kf.solve(B @ zp)
             return Step(zp, zr, dy, residual, (Cq @ dy + Jr @ zr, sa * (self.L @ zp), sb * zp))
 
-        step = as_step(self._without_uniform_rotation(z, n_p))
+        # With frozen faces, rotating the free ones alike bends them against the frozen: not a gauge.
+        step = as_step(self._without_uniform_rotation(z, n_p) if self.free.all() else z)
         if step.predicted_decrease() <= 0:
             # At large plastic rotations a uniform δθ is not the gauge (see
             # _without_uniform_rotation) and the model sees it: keep the CG step as it is.
@@ -482,20 +512,29 @@ class GaussNewton:
             return state, history, "landmarks reached", True, False
         return state, history, "iteration cap", False, False
 
-    def resume(self, alpha, thickness):
-        """Continue a previous solve's continuation (warm start): its α and shell thickness."""
+    def resume(self, alpha, thickness, beta=None, spread=None):
+        """Continue a previous solve's continuation (warm start): its α, β, spread and shell
+        thickness."""
         if alpha is not None:
             self.set_alpha(min(max(alpha, self.settings.alpha_min), self.alpha))
+        if self._relaxes() and (beta is not None or spread is not None):
+            beta = self.beta if beta is None else min(max(beta, self.settings.beta_min), self.beta)
+            self.set_bias(beta, max(spread or 1.0, 1.0))
         if thickness is not None:
             shell = self.pb.shell
             shell.set_thickness(min(max(thickness, self.pb.thickness), shell.thickness))
+
+    def _relaxes(self):
+        """``edit`` mode: the bias is relaxed while landmarks are not reached."""
+        return self.settings.mode == "edit"
 
     def _thinner(self):
         return self.pb.shell.thickness > self.pb.thickness
 
     def _continue(self, state, reached, cancel):
-        """Next continuation stage: a thinner shell, else a lower α while landmarks are not
-        reached. Returns the state to go on from, or None when there is no stage left."""
+        """Next continuation stage: a thinner shell, else, while landmarks are not reached, a
+        lower α, then (``edit``) a wider cheap region and a weaker bias. Returns the state to go
+        on from, or None when there is no stage left."""
         s, shell = self.settings, self.pb.shell
         while self._thinner():
             h_old = shell.thickness
@@ -507,10 +546,23 @@ class GaussNewton:
             shell.set_thickness(h_old)              # buckles when thinner: keep this shell
             self.pb.thickness = h_old
             self.pb.messages.append(f"shell kept at thickness {h_old:.4g}: a thinner one found no equilibrium")
-        if not reached and self.alpha > s.alpha_min:
+        if reached:
+            return None
+        if self.alpha > s.alpha_min:
             self.set_alpha(max(self.alpha / 10, s.alpha_min))
             log.debug("alpha -> %.1e", self.alpha)
             return state
+        if self._relaxes():
+            # The least plastic change that reaches the landmarks: let it spread farther from
+            # the pull, then weaken the bias, only while they are not reached.
+            if not self.where.covers(self.spread):
+                self.set_bias(self.beta, self.spread * SPREAD)
+                log.debug("spread -> %g", self.spread)
+                return state
+            if self.beta > s.beta_min:
+                self.set_bias(max(self.beta / 10, s.beta_min), self.spread)
+                log.debug("beta -> %.1e", self.beta)
+                return state
         return None
 
     def _done(self, it, phi):

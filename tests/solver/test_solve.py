@@ -94,7 +94,8 @@ def test_loose_part_without_landmarks_stays_put_and_unreferenced_vertices_too():
     X2, F2 = X + [3.0, 0, 0], F + len(X)
     V = np.vstack([X, X2, [[np.nan, 0.0, 0.0]]])            # last vertex is used by no triangle
     T = np.vstack([F, F2])
-    r = solve(V, T, [24], [X[24] + [0, 0, 0.3]], fixed=[0, 1, 2, 3, 4])
+    r = solve(V, T, [24], [X[24] + [0, 0, 0.3]], fixed=[0, 1, 2, 3, 4],
+              settings=Settings(follow_loose_parts=False))
     np.testing.assert_array_equal(r.vertices[len(X):2 * len(X)], X2)
     assert np.isnan(r.vertices[-1, 0])
     assert any("left in place" in m for m in r.messages)

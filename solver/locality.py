@@ -1,0 +1,142 @@
+"""Where the shape may change: the per-face bias profile of a local edit, falloff and protection.
+
+The paper's bias β |p − p0|² (Eq. 18) is uniform. A uniform bias cannot make an edit local in
+the right place: strong, it stiffens the pulled region as much as the rest (a hump is bought by
+lengthening legs); weak, one pull grows the whole part. ``edit`` mode weights it per face by the
+distance from the pulled landmarks,
+
+    w_f = smoothstep((d_f − r0 σ) / ((r1 − r0) σ)) + w_near,    smoothstep(t) = 3t² − 2t³ on [0, 1],
+
+``d_f`` the straight-line distance of face f's rest centroid from the nearest pulled landmark
+(bounding-box diagonal 1), r0 = max(0.1, the longest pull) (moving a point by D with bounded
+strain takes a region of about that size) and r1 = r0 + 0.2, σ the *spread*: plastic change is
+cheap near the pull and costly far from it. While the landmarks are not reached the Gauss-Newton loop widens the cheap region
+(σ ×3, ``gauss_newton.py``) until it covers the mesh, and only then lowers β, so an edit that
+needs the whole part (bending a bar by its ends) still gets it, with the least change far from
+the pull. The near weight is not zero: a bent tube with no bias gets its axial strain more
+cheaply by necking.
+
+A *falloff* radius R makes the region hard: faces farther than R are frozen (their plastic DoFs
+stay at p0 exactly), the bias ramps up over [R/3, R] and does not spread. *Protect* weights (per
+vertex, in [0, 1]) add a bias that never relaxes: a face's weight ω (mean of its vertices)
+multiplies it by ω / (1 − ω), and ω = 1 freezes the face.
+
+Straight-line rather than geodesic distance: it needs no connected path (loose parts, holes),
+costs one nearest-neighbour query, and on the measured cases (a quadruped's back, an open head's
+snout, Suzanne's ear) the region it picks is the one a geodesic ball would.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import SolverError
+
+NEAR_RADIUS = 0.1       # edit mode: bias ramps from w_near at r0 = max(NEAR_RADIUS, longest
+RAMP = 0.2              # pull) to 1 + w_near at r0 + RAMP (fractions of the diagonal)
+W_NEAR = 1e-2           # relative bias where the artist pulls
+SPREAD = 3.0            # factor by which continuation widens the cheap region
+PULLED = 1e-3           # a landmark whose target is this far from its rest position is pulled
+PROTECT_BIAS = 10.0     # protect bias per unit of ω / (1 − ω), relative to the landmark term
+
+
+def smoothstep(t):
+    t = np.clip(t, 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+@dataclass(frozen=True)
+class Locality:
+    """Where one solve may change the plastic state.
+
+    ``distance`` (m,): of each face from the pulled landmarks, or None when the bias is uniform
+    (``grow``); ``radii`` (r0, r1) of the ramp; ``spreads``: whether continuation may widen it;
+    ``held`` (m,): a bias of its own that never relaxes (protect); ``frozen`` (m,) bool: faces
+    whose plastic DoFs stay at p0.
+    """
+    distance: np.ndarray
+    radii: tuple
+    spreads: bool
+    held: np.ndarray
+    frozen: np.ndarray
+
+    @property
+    def free_dofs(self):
+        """(6m,) bool: plastic DoFs the optimization may change."""
+        return np.repeat(~self.frozen, 6)
+
+    def relaxed(self, spread=1.0):
+        """(m,) multipliers of β with the cheap region widened by ``spread`` (σ)."""
+        if self.distance is None:
+            return np.ones(len(self.frozen))
+        r0, r1 = self.radii
+        return smoothstep((self.distance - r0 * spread) / ((r1 - r0) * spread)) + W_NEAR
+
+    def covers(self, spread):
+        """True once the cheap region at ``spread`` reaches every face: widening is done."""
+        return not self.spreads or self.distance is None or \
+            self.radii[0] * spread >= self.distance.max()
+
+
+def pulled_landmarks(X, landmarks, targets):
+    """Indices into ``landmarks`` of the pulled ones (all of them when none moved)."""
+    moved = np.linalg.norm(targets - X[landmarks], axis=1) > PULLED
+    return np.flatnonzero(moved) if moved.any() else np.arange(len(landmarks))
+
+
+def face_distances(X, faces, points):
+    """Straight-line distance (m,) of each face's centroid from the nearest of ``points`` (k, 3)."""
+    from scipy.spatial import cKDTree
+
+    centroids = X[faces].mean(axis=1)
+    return cKDTree(points).query(centroids)[0]
+
+
+def face_protection(faces, protect):
+    """Per-face weight ω (m,): the mean of its vertices' protect weights (n,)."""
+    return protect[faces].mean(axis=1)
+
+
+def check_protect(n_vertices, protect):
+    """Normalize ``protect`` ([[vertex, weight], ...] or an (n,) array, or None) to (n,) weights."""
+    if protect is None:
+        return np.zeros(n_vertices)
+    a = np.asarray(protect, dtype=np.float64)
+    if a.ndim == 1 and len(a) == n_vertices:
+        weights = a
+    elif a.ndim == 2 and a.shape[1] == 2:
+        index = a[:, 0]
+        if not np.isfinite(index).all() or (index != np.round(index)).any() \
+                or (index < 0).any() or (index >= n_vertices).any():
+            raise SolverError(f"protect: vertex indices must be integers in 0..{n_vertices - 1}")
+        weights = np.zeros(n_vertices)
+        weights[index.astype(np.int64)] = a[:, 1]
+    elif a.size == 0:
+        return np.zeros(n_vertices)
+    else:
+        raise SolverError(f"protect: expected [[vertex, weight], ...] or {n_vertices} weights, "
+                          f"got shape {a.shape}")
+    bad = ~np.isfinite(weights) | (weights < 0) | (weights > 1)
+    if bad.any():
+        raise SolverError(f"protect: weights must be in [0, 1] ({int(bad.sum())} are not)",
+                          vertices=np.flatnonzero(bad))
+    return weights
+
+
+def locality(X, faces, landmarks, targets, mode, falloff, protect):
+    """The :class:`Locality` of a solve on the normalized mesh (diagonal 1).
+
+    X (n, 3), faces (m, 3), landmarks (k,) with targets (k, 3); mode "edit" or "grow";
+    falloff R (0 = everywhere); protect (n,) weights in [0, 1].
+    """
+    frozen, d = np.zeros(len(faces), bool), None
+    pulled = pulled_landmarks(X, landmarks, targets)
+    if mode == "edit" or falloff > 0:
+        d = face_distances(X, faces, X[landmarks[pulled]])
+        frozen |= d > falloff if falloff > 0 else frozen
+    r0 = max(NEAR_RADIUS, np.linalg.norm(targets - X[landmarks], axis=1)[pulled].max())
+    radii = (falloff / 3, falloff) if falloff > 0 else (r0, r0 + RAMP)
+    omega = face_protection(faces, protect)
+    frozen |= omega >= 1.0
+    held = np.where(frozen, 0.0, PROTECT_BIAS * omega / np.maximum(1.0 - omega, 1e-12))
+    return Locality(d if mode == "edit" else None, radii, falloff == 0, held, frozen)
