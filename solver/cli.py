@@ -3,13 +3,15 @@
 Contract (DESIGN.md §10)::
 
     python -m plastic_deform.solver solve MESH LANDMARKS.json -o OUT.obj [--report REPORT.json]
-        [--backend auto|python|igl] [--alpha A] [--beta B] [--thickness H] [--max-iters N] [--quiet]
+        [--mode edit|grow] [--falloff R] [--backend auto|python|igl] [--alpha A] [--beta B]
+        [--thickness H] [--max-iters N] [--quiet]
 
 - ``MESH``: OBJ or OFF; polygons are fan-triangulated for the solve, and ``OUT`` (OBJ, or OFF if
   it ends in ``.off``) gets the deformed vertices, in the input order, with the input's polygons.
 - ``LANDMARKS.json``: ``{"landmarks": [{"vertex": 12, "target": [x, y, z]}, ...],
-  "fixed": [0, 1, 2], "settings": {"alpha": 1.0, ...}}``. ``fixed`` and ``settings`` are
-  optional; a landmark may carry ``"weight"``. Setting names must be fields of
+  "fixed": [0, 1, 2], "protect": [[vertex, weight], ...], "settings": {"mode": "grow", ...}}``.
+  ``fixed``, ``protect`` (weights in [0, 1] that keep a region's plastic state at the input) and
+  ``settings`` are optional; a landmark may carry ``"weight"``. Setting names must be fields of
   :class:`plastic_deform.solver.Settings` (unknown names are an error); command-line flags
   override the JSON settings. Unknown keys elsewhere only draw a warning.
 - ``--report``: JSON with ``iterations`` (index, objective, landmark_rms, landmark_max, step,
@@ -47,6 +49,8 @@ EXIT_INTERRUPTED = 130
 
 # command-line flag -> Settings field
 FLAG_SETTINGS = {
+    "mode": "mode",
+    "falloff": "falloff",
     "alpha": "alpha",
     "beta": "beta",
     "thickness": "thickness",
@@ -88,6 +92,12 @@ def build_parser():
     p.add_argument("-o", "--output", metavar="OUT.obj", required=True,
                    help="deformed mesh (same vertex order and faces as MESH; .obj or .off)")
     p.add_argument("--report", metavar="REPORT.json", help="write the iteration history as JSON")
+    p.add_argument("--mode", choices=("edit", "grow"),
+                   help="edit (default): change the shape only where the landmarks need it; "
+                        "grow: let whole parts grow or shrink freely")
+    p.add_argument("--falloff", type=float, metavar="R",
+                   help="plastic change only within R (fraction of the bounding-box diagonal) "
+                        "of the pulled landmarks; 0 = everywhere")
     p.add_argument("--backend", choices=("auto", "python", "igl"), help="linear-algebra backend")
     p.add_argument("--alpha", type=float, metavar="A", help="plastic smoothness weight (|L p|^2)")
     p.add_argument("--beta", type=float, metavar="B", help="plastic magnitude weight (|p - p0|^2)")
@@ -114,13 +124,14 @@ def parse_landmarks(data, source="landmarks"):
     """Validate the structure of a landmarks JSON document.
 
     Returns ``(landmarks list[int], targets list[list[float]], fixed list[int], weights
-    list[float] or None, settings dict, warnings list[str])``. Value checks (ranges, NaN,
-    duplicates) are left to :func:`plastic_deform.solver.mesh.check_landmarks`.
+    list[float] or None, settings dict, protect list[[int, float]] or None, warnings
+    list[str])``. Value checks (ranges, NaN, duplicates) are left to the solver
+    (:func:`~plastic_deform.solver.mesh.check_landmarks`, :func:`~.locality.check_protect`).
     """
     warnings = []
     if not isinstance(data, dict):
         raise InputError(f"{source}: expected a JSON object with a \"landmarks\" list")
-    known = {"landmarks", "fixed", "settings"}
+    known = {"landmarks", "fixed", "protect", "settings"}
     for key in data:
         if key not in known:
             warnings.append(f"{source}: ignoring unknown key {key!r}")
@@ -159,7 +170,12 @@ def parse_landmarks(data, source="landmarks"):
     settings = data.get("settings", {})
     if not isinstance(settings, dict):
         raise InputError(f"{source}: \"settings\" must be an object, got {type(settings).__name__}")
-    return landmarks, targets, fixed, (weights if any_weight else None), settings, warnings
+    protect = data.get("protect")
+    if protect is not None and not (isinstance(protect, list) and all(
+            isinstance(e, list) and len(e) == 2 and _is_int(e[0]) and _is_number(e[1])
+            for e in protect)):
+        raise InputError(f"{source}: \"protect\" must be a list of [vertex, weight] pairs")
+    return landmarks, targets, fixed, (weights if any_weight else None), settings, protect, warnings
 
 
 def load_landmarks(path):
@@ -331,7 +347,7 @@ def run_solve(args, err=sys.stderr):
     if args.report is not None:
         _check_output_path(args.report, "report")
 
-    landmarks, targets, fixed, weights, json_settings, warnings = load_landmarks(args.landmarks)
+    landmarks, targets, fixed, weights, json_settings, protect, warnings = load_landmarks(args.landmarks)
     for w in warnings:
         say(f"warning: {w}")
     vertices, polygons = read_mesh(args.mesh)
@@ -363,6 +379,8 @@ def run_solve(args, err=sys.stderr):
                   cancel=cancel)
     if weights is not None:
         kwargs["weights"] = np.asarray(weights, dtype=np.float64)
+    if protect is not None:
+        kwargs["protect"] = protect
     with _interrupt_cancels(cancel, say):
         result = solve(
             vertices, triangles, np.asarray(landmarks, dtype=np.int64),

@@ -10,8 +10,8 @@ The choice, made in code so that it is reproducible:
   to -x). One anchor: the solver gets the rotations about it as free rigid modes.
 - Landmark: the highest vertex along y, the tip of an ear, moved to where a uniform scale by
   ``--scale`` (1.5) about the anchor puts it: ``target = anchor + 1.5 (ear - anchor)``.
-- Settings: ``{"beta": 0}`` so that the plastic stretch is not pulled back to identity: a uniform
-  growth has zero Laplacian (DESIGN.md §7), so the expected answer is the 1.5x scaled bunny.
+- Settings: ``{"mode": "grow"}`` so that the plastic stretch is not pulled back to identity: a
+  uniform growth has a zero plastic Laplacian, so the expected answer is the 1.5x scaled bunny.
 """
 
 import argparse
@@ -35,7 +35,7 @@ def grow_landmarks(vertices, scale=1.5, up=UP):
     data = {
         "landmarks": [{"vertex": ear, "target": [float(c) for c in target]}],
         "fixed": [anchor],
-        "settings": {"beta": 0},
+        "settings": {"mode": "grow"},
     }
     return data, anchor, ear
 

@@ -402,6 +402,6 @@ def test_demo_landmarks_reproducible(repo_root):
     # anchor on the base (lowest y), ear tip the highest point; target = 1.5x about the anchor
     assert v[anchor, 1] == v[:, 1].min() and v[ear, 1] == v[:, 1].max()
     np.testing.assert_allclose(data["landmarks"][0]["target"], v[anchor] + 1.5 * (v[ear] - v[anchor]))
-    assert data["fixed"] == [anchor] and data["settings"] == {"beta": 0}
-    lm, tg, fx, w, settings, warnings = cli.parse_landmarks(data)
+    assert data["fixed"] == [anchor] and data["settings"] == {"mode": "grow"}
+    lm, tg, fx, w, settings, protect, warnings = cli.parse_landmarks(data)
     assert warnings == []

@@ -1,6 +1,7 @@
 """End-to-end: the real ``python -m plastic_deform.solver solve`` in a subprocess."""
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -137,3 +138,48 @@ def test_ctrl_c_returns_best_iterate(repo_root, tmp_path):
     v, polys = read_mesh(out)
     assert v.shape == (3485, 3) and len(polys) == 6966 and np.isfinite(v).all()
     assert elapsed < 60
+
+
+def test_mode_falloff_and_protect_reach_the_solver(grid_case):
+    """``--mode``/``--falloff`` and the JSON's ``protect`` change what the solve may change."""
+    c = grid_case
+    data = json.loads(c["lm"].read_text())
+    half = [v for v in range(len(c["v"])) if c["v"][v, 0] > 0.5]    # the half with the corner
+    data["protect"] = [[v, 1.0] for v in half if v != c["corner"]]
+    c["lm"].write_text(json.dumps(data))
+    out, report = c["dir"] / "out.obj", c["dir"] / "report.json"
+    proc = run_cli(c["mesh"], c["lm"], "-o", out, "--report", report, "--mode", "grow",
+                   "--falloff", "0.5", "--backend", "python")
+    assert proc.returncode == 0, proc.stderr
+    rep = json.loads(report.read_text())
+    assert rep["settings"]["mode"] == "grow" and rep["settings"]["falloff"] == 0.5
+    # Only the unprotected strip between the anchors and the protected half may bend, so the
+    # protected half moves as a rigid piece: its distances to the corner keep their rest values.
+    v2, _ = read_mesh(out)
+    rest = np.linalg.norm(c["v"][half] - c["v"][c["corner"]], axis=1)
+    now = np.linalg.norm(v2[half] - v2[c["corner"]], axis=1)
+    np.testing.assert_allclose(now, rest, atol=2e-3)
+    assert v2[c["corner"], 2] > 0.05
+
+
+@pytest.mark.parametrize("args, settings, protect, message", [
+    (["--falloff", "-1"], {}, None, "falloff"),
+    ([], {"mode": "sculpt"}, None, "unknown mode"),
+    ([], {}, [[0, 2.0]], r"\[0, 1\]"),
+    ([], {}, [[10 ** 6, 1.0]], "vertex indices"),
+    ([], {}, "all", "protect"),
+])
+def test_bad_locality_input_exit_2(grid_case, args, settings, protect, message):
+    c = grid_case
+    data = json.loads(c["lm"].read_text())
+    data["settings"].update(settings)
+    if protect is not None:
+        data["protect"] = protect
+    c["lm"].write_text(json.dumps(data))
+    out = c["dir"] / "out.obj"
+    proc = run_cli(c["mesh"], c["lm"], "-o", out, *args)
+    assert proc.returncode == 2
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
+    assert re.search(message, lines[0]), lines[0]
+    assert not out.exists()
