@@ -51,7 +51,7 @@ def tube17k():
     landmarks = ring(rings // 2)
     return Case(name="tube17k", vertices=V, triangles=F, landmarks=landmarks,
                 targets=V[landmarks] + np.array([0.0, 0.0, 0.3]), fixed=fixed,
-                settings={"beta": 0.0}, ground_truth=None, paper_row={},
+                settings={"mode": "grow"}, ground_truth=None, paper_row={},
                 description=f"open tube {rings} rings x {segments} ({len(V)} V / {len(F)} F), "
                             "end rings fixed, middle ring lifted 0.3 (GIL measurement case)")
 

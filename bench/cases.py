@@ -330,37 +330,16 @@ def _bunny_ears(V, F):
 # Case builders
 # -------------------------------------------------------------------------------------------
 
-#: Settings for edits that pull one part of an anchored shape (the cactus, the beetle, the 25k
-#: armadillo): a small bias toward the input shape and Levenberg–Marquardt damping dominated by
-#: |p|² instead of |Lp|², so that each step puts the plastic change near where the landmarks
-#: pull instead of spreading it smoothly over every free triangle.
-LOCAL_EDIT = {"beta": 1e-4, "damping_l2": 1e4}
-
 _BS_PAPER = {"cylinder": "cylinder", "cactus": "cactus", "bar": "twist bar", "plane": None}
-# The paper sets α and β per example (Table 1). The cactus's two arms carry no landmark: with
-# β = 0 and the near-pure smoothness damping, the stretch gradient that bends the trunk is carried
-# linearly into them (one arm grown to 4-9x its area, the other crushed to 2-7%), the trial
-# equilibria fail on the crushed triangles and the solve stalls at landmark error 1.24. A small
-# bias (the paper's β term, Sec. 4.2: it "prevents excessively large plastic deformations") and
-# L2-dominated damping (steps stay local to where the landmarks pull) keep the arms near their
-# size: error 0.11 in 17 iterations, no flips. Either change alone still stalls (~1.2 / 0.7).
-#
-# The cylinder is bent 120° (the paper: "mostly large rotations and only small strains"). A
-# bent tube needs axial plastic strain ±r·κ around its circumference, and with β = 0 nothing
-# stops the solve from getting it more cheaply by shrinking r: the middle of the tube necked to
-# 7% of its perimeter (dH p99 83, landmark error 0.35, 646 s). β = 1e-3 keeps 83% of it
-# (1e-4: 62%, 3e-4: 65%, 1e-2: 80% but stops at 0.57); L2-dominated damping as on the cactus
-# brings the neck back (10% at β = 1e-4).
-#
-# The plane moves its handle by 46% of the diagonal. At the default thickness (1% of the
-# diagonal) the intermediate plastic states of the first steps buckle the bumps: K has eigenvalues
-# from -2e-10 to 1e-9 against a bending scale h³/24 = 4e-8, Newton crawls, the trial equilibria
-# fail and the first iteration took 12 min. A shell 4% thick mostly does not (on the plane
-# sampled at every 2nd grid line: 4 failed trials in 30 iterations, error 1.4 of 100); thinning
-# it to 1% later in the solve threw the landmarks back from 1.3 to 17 (every 4th grid line).
-_BS_SETTINGS = {"cylinder": {"beta": 1e-3},
-                "cactus": LOCAL_EDIT,
-                "plane": {"thickness": 0.04, "thickness_start": 0.04}}
+# Every case runs on a mode (Settings.mode) with no solver knobs of its own; only the shell's
+# thickness stays per case where the figure needs it:
+# - the plane moves its handle by 46% of the diagonal, and at the default thickness (1% of the
+#   diagonal) the intermediate plastic states of the first steps buckle its bumps (K's
+#   eigenvalues from -2e-10 to 1e-9 against a bending scale h³/24 = 4e-8): a shell 4% thick.
+# - uniform growth keeps curvatures in this model, so the grown bunny is the scaled shape only
+#   as h -> 0: a 0.3% shell.
+# - the tube arch starts from a 2% shell, which does not wrinkle on the way to the arch.
+_BS_SETTINGS = {"plane": {"thickness": 0.04, "thickness_start": 0.04}}
 
 
 def _botsch_sorkine(name):
@@ -391,11 +370,11 @@ def _bunny(name, ears):
     gt = V[foot] + scale * (V - V[foot])
     return Case(
         name=name, vertices=V, triangles=F, landmarks=landmarks, targets=gt[landmarks].copy(),
-        fixed=np.array([foot], dtype=np.int64), settings={"beta": 0.0, "thickness": 0.003}, ground_truth=gt,
+        fixed=np.array([foot], dtype=np.int64), settings={"mode": "grow", "thickness": 0.003}, ground_truth=gt,
         paper_row=dict(PAPER_TABLE1["bunny"], note="paper mesh 2503 V; paper row has 9 landmarks"),
         description=(f"Fig. 17c uniform growth: libigl bunny.off, left front foot vertex {foot} "
                      f"fixed, {'+'.join(ears)} tip(s) {landmarks.tolist()} moved to the 1.5x "
-                     f"uniform scale about the foot; ground truth = that scaled mesh; beta = 0."),
+                     f"uniform scale about the foot; ground truth = that scaled mesh; grow mode."),
     )
 
 
@@ -416,10 +395,8 @@ def bunny_ears_picks(V, F):
 
 
 # The paper holds dots at the bottom and at the ear bases. Holding only those (the bottom 2% and
-# the base rings) the free body collapsed with the defaults (volume -78%) and with LOCAL_EDIT
-# stopped at 1.05 with the iteration cap (30 degrees), so the whole body is held: the case is the
-# ears' bend and stretch. A 60 degree turn (a 120 degree arc) stops at 2.9 even without stretch.
-# LOCAL_EDIT: 0.041 and no broken triangle; the defaults reach 0.034 but flip 4 triangles.
+# the base rings) leaves the body between them free to collapse, so the whole body is held: the
+# case is the ears' bend and stretch.
 def _bunny_ears_case(degrees=30.0, stretch=1.5):
     """Fig. 17l: both ears bent forward and stretched at once, the body held. Each tip's target
     is its base center plus ``stretch`` x the base-to-tip chord, turned by ``degrees`` toward the
@@ -437,7 +414,7 @@ def _bunny_ears_case(degrees=30.0, stretch=1.5):
         targets.append(center + stretch * np.linalg.norm(chord) * (np.cos(t) * a + np.sin(t) * f))
     return Case(
         name="bunny_ears", vertices=V, triangles=F, landmarks=tips, targets=np.array(targets),
-        fixed=held, settings=dict(LOCAL_EDIT), ground_truth=None, paper_row=None,
+        fixed=held, settings={}, ground_truth=None, paper_row=None,
         description=(f"Fig. 17l: libigl bunny.off, everything below the ears' bases held "
                      f"({len(held)} vertices); both ear tips {tips.tolist()} moved to {stretch}x "
                      f"their base-to-tip chord turned {degrees:g} degrees forward (bend and "
@@ -485,19 +462,14 @@ def _tube():
     fixed = np.concatenate([ring(0), ring(rings - 1)])
     landmarks = ring(rings // 2)
     targets = V[landmarks] + np.array([0.0, 0.0, 1.5])
-    # A bent tube, like the cylinder: with β = 0 it wrinkled at the lifted ring and stopped at
-    # landmark error 3.46 (dH p99 14.9). β = 1e-3 still lets it grow and reaches the ring on the
-    # auto and python paths (0.098, dH p99 6.1), but on the igl path (Eigen's factorization) its
-    # trials fail on the way and it stops at 1.70; starting from a shell twice as thick reaches
-    # 0.094 on all three (dH p99 10.6).
     return Case(
         name="tube", vertices=V, triangles=F, landmarks=landmarks, targets=targets, fixed=fixed,
-        settings={"beta": 1e-3, "thickness_start": 0.02}, ground_truth=None,
+        settings={"thickness_start": 0.02}, ground_truth=None,
         paper_row=dict(PAPER_TABLE1["arch"]),
         description=("Fig. 8 arch: open tube along x (length 4, radius 0.5, 55 rings x 32 = "
                      "1760 V / 3456 F); both end rings fixed (64), the middle ring (x = 0, 32 "
                      "landmarks) lifted +1.5 along z, so the tube must grow ~25% in length to "
-                     "arch; beta = 1e-3, starting shell 2% thick."),
+                     "arch; starting shell 2% thick."),
     )
 
 
@@ -613,12 +585,9 @@ def _beetle():
     length = float(np.ptp(V[:, 2]))
     landmarks = np.array([hood], dtype=np.int64)
     targets = V[landmarks] + np.array([0.0, 0.0, 0.25 * length])
-    # With the defaults the growth that moves the hood spreads over the whole car, which
-    # balloons between its anchors and stalls at landmark error 9.4 (β alone, 1e-4 or 1e-3,
-    # does not stop it); LOCAL_EDIT: 0.24, the front lengthened.
     return Case(
         name="beetle", vertices=V, triangles=F, landmarks=landmarks, targets=targets,
-        fixed=fixed, settings=dict(LOCAL_EDIT), ground_truth=None,
+        fixed=fixed, settings={}, ground_truth=None,
         paper_row=dict(PAPER_TABLE1["beetle"], note="paper mesh 941 V; ours = libigl beetle "
                        "decimated to 3000 triangles"),
         description=(f"Fig. 10 beetle lengthened: libigl beetle.off decimated to {len(F)} "
@@ -664,14 +633,10 @@ def _armadillo(name="armadillo", faces=None):
     feet, hand = armadillo_picks(V, F)
     lift = 0.2 * float(np.ptp(V[:, 1]))
     mesh = f"libigl armadillo.obj decimated to {len(F)} triangles" if faces else "libigl armadillo.obj"
-    # With the defaults lifting the hand grew the whole body (volume +69%, dH p99 21.8 at 25k);
-    # LOCAL_EDIT: +26%, dH p99 8.0. The full mesh keeps the defaults (0.091 in 10 iterations):
-    # with LOCAL_EDIT it crawled (0.50 after 11 iterations and 25 min, steps of 2e-3), past the
-    # bench's timeout.
     return Case(
         name=name, vertices=V, triangles=F, landmarks=hand,
         targets=V[hand] + np.array([0.0, lift, 0.0]), fixed=feet,
-        settings=dict(LOCAL_EDIT) if faces else {},
+        settings={},
         ground_truth=None, paper_row=None,
         description=(f"scale test: {mesh} ({len(V)} V / {len(F)} F); feet (bottom "
                      f"5%, {len(feet)} vertices) fixed; the -x hand (left-most 5%, {len(hand)} "
@@ -679,7 +644,40 @@ def _armadillo(name="armadillo", faces=None):
     )
 
 
+REPO_MESHES = Path(__file__).resolve().parents[1] / "data" / "meshes"
+
+
+def suzanne_picks(V, F):
+    """Picks on data/meshes/suzanne.obj (Blender's Monkey: faces -y, +z up, ears along ±x):
+    the head (its largest part), its +x ear tip (largest x), the back of the head (largest y)
+    and the loose parts (the eyes)."""
+    from plastic_deform.solver.mesh import Topology
+
+    comp = Topology(F, len(V)).vertex_component
+    head_label = int(np.bincount(comp[comp >= 0]).argmax())
+    head = np.flatnonzero(comp == head_label)
+    loose = [np.flatnonzero(comp == c) for c in range(comp.max() + 1) if c != head_label]
+    return {"ear": int(head[np.argmax(V[head, 0])]), "back": int(head[np.argmax(V[head, 1])]),
+            "head": head, "loose": loose}
+
+
+def _suzanne():
+    V, F = _load_mesh_cached(str(REPO_MESHES / "suzanne.obj"))
+    V, F = V.copy(), F.copy()
+    p = suzanne_picks(V, F)
+    pull = 0.8 * np.array([1.0, 0.0, 1.0]) / np.sqrt(2.0)
+    return Case(
+        name="suzanne", vertices=V, triangles=F, landmarks=np.array([p["ear"]]),
+        targets=V[[p["ear"]]] + pull, fixed=np.array([p["back"]]), settings={},
+        ground_truth=None, paper_row=None,
+        description=(f"local edit (Fig. 9's promise): Blender's Suzanne subdivided once "
+                     f"({len(V)} V / {len(F)} F, two loose eyes); the +x ear tip {p['ear']} "
+                     f"pulled 0.8 up and out, one anchor on the back of the head {p['back']}."),
+    )
+
+
 _BUILDERS = {
+    "suzanne": _suzanne,
     "squarespike": _squarespike,
     "sphere": _sphere,
     "tube": _tube,

@@ -381,4 +381,47 @@ def area_ratio_stats(rest, deformed, triangles):
     ok = ar > 0
     r = ad[ok] / ar[ok]
     return {"min": float(r.min()), "max": float(r.max()), "mean": float(r.mean()),
-            "std": float(r.std())}
+            "std": float(r.std()), "median": float(np.median(r)),
+            "changed_surface": float(np.mean(np.abs(r - 1.0) > CHANGED))}
+
+
+CHANGED = 0.05   # a face whose area changed by more than this fraction counts as changed surface
+
+
+def far_area_ratio(rest, deformed, triangles, landmarks, targets, fraction=1 / 3):
+    """Median area ratio (and face count) of the faces whose rest centroid is farther than
+    ``fraction`` of the bounding-box diagonal from every moved landmark: 1 when a local edit
+    kept the rest of the shape."""
+    moved = np.linalg.norm(targets - rest[landmarks], axis=1) > 1e-9 * bbox_diagonal(rest)
+    centroids = rest[triangles].mean(axis=1)
+    d = np.min(np.linalg.norm(centroids[:, None] - rest[landmarks[moved]][None], axis=2), axis=1)
+    far = d > fraction * bbox_diagonal(rest)
+    ar = np.linalg.norm(triangle_normals(rest, triangles, False), axis=1)
+    ad = np.linalg.norm(triangle_normals(deformed, triangles, False), axis=1)
+    far &= ar > 0
+    return {"median": float(np.median(ad[far] / ar[far])) if far.any() else None,
+            "faces": int(far.sum())}
+
+
+def loose_part_drift(rest, deformed, triangles):
+    """Per loose part (every connected part but the largest): the change of its mean distance
+    to the largest part's vertices, in % of the rest diagonal (0: it kept its place on the
+    surface, e.g. an eye in its socket)."""
+    from scipy.spatial import cKDTree
+
+    from plastic_deform.solver.mesh import Topology
+
+    comp = Topology(triangles, len(rest)).vertex_component
+    labels = np.bincount(comp[comp >= 0])
+    if len(labels) < 2:
+        return []
+    main = np.flatnonzero(comp == labels.argmax())
+    drift = []
+    for c in range(len(labels)):
+        if c == labels.argmax():
+            continue
+        part = np.flatnonzero(comp == c)
+        before = cKDTree(rest[main]).query(rest[part])[0].mean()
+        after = cKDTree(deformed[main]).query(deformed[part])[0].mean()
+        drift.append(float(100 * abs(after - before) / bbox_diagonal(rest)))
+    return drift

@@ -198,6 +198,8 @@ def quality(case, x):
         "self_intersections": M.self_intersections(x, T),
         "self_intersections_rest": M.self_intersections(rest, T),
         "area_ratio": M.area_ratio_stats(rest, x, T),
+        "far_area_ratio": M.far_area_ratio(rest, x, T, case.landmarks, case.targets),
+        "loose_part_drift_diag100": M.loose_part_drift(rest, x, T),
     }
     out = {"landmark_error_diag100": {"max": lm_max, "rms": lm_rms}, "fixed_drift_diag100": drift,
            "metrics": mt}
