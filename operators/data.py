@@ -36,6 +36,7 @@ class Problem:
     targets: np.ndarray  # (k, 3) Empty positions, object space
     weights: np.ndarray  # (k,)
     fixed: np.ndarray  # anchor vertex indices
+    protect: np.ndarray  # (n,) protect weights in [0, 1], or None
     empties: list  # Empty names, parallel to landmarks
     settings: object  # solver Settings
     warm_start: object  # PlasticState or None
@@ -118,17 +119,25 @@ def to_object(obj, world):
     return world @ inv[:3, :3].T + inv[:3, 3]
 
 
-def anchor_vertices(obj):
-    name = obj.plastic_deform.anchor_group
+def group_weights(obj, name, what):
+    """(n,) weights of vertex group ``name`` (0 where a vertex is not in it), or None if unset."""
     if not name:
-        return np.zeros(0, np.int64)
+        return None
     group = obj.vertex_groups.get(name)
     if group is None:
-        raise PlasticError(f"Anchor vertex group '{name}' no longer exists on '{obj.name}'. "
+        raise PlasticError(f"{what} vertex group '{name}' no longer exists on '{obj.name}'. "
                            "Pick another one or clear the field.")
-    gi = group.index
-    return np.array([v.index for v in obj.data.vertices
-                     if any(g.group == gi and g.weight > 0.5 for g in v.groups)], np.int64)
+    gi, weights = group.index, np.zeros(len(obj.data.vertices))
+    for v in obj.data.vertices:
+        for g in v.groups:
+            if g.group == gi:
+                weights[v.index] = g.weight
+    return weights
+
+
+def anchor_vertices(obj):
+    weights = group_weights(obj, obj.plastic_deform.anchor_group, "Anchor")
+    return np.zeros(0, np.int64) if weights is None else np.flatnonzero(weights > 0.5)
 
 
 def _update_depsgraph():
@@ -191,6 +200,7 @@ def gather(obj, **overrides):
         landmarks=np.array(order, np.int64), targets=targets,
         weights=np.array([pulls[v][2] for v in order], np.float64),
         fixed=np.array(sorted(fixed), np.int64), empties=[pulls[v][0].name for v in order],
+        protect=group_weights(obj, settings.protect_group, "Protect"),
         settings=settings.solver_settings(**overrides),
         warm_start=saved_state(mesh, tris, topo, verts) if settings.warm_start else None,
         topology=topo, diag=float(np.linalg.norm(hi - lo)) or 1.0,

@@ -267,7 +267,7 @@ def solve_arguments(problem):
     p = problem
     return dict(vertices=p.vertices, triangles=p.triangles, landmarks=p.landmarks,
                 targets=p.targets, fixed=p.fixed, settings=p.settings,
-                warm_start=p.warm_start, weights=p.weights)
+                warm_start=p.warm_start, weights=p.weights, protect=p.protect)
 
 
 def solve_problem(problem, progress=None, cancel=None):

@@ -11,14 +11,16 @@ from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorPro
                        IntProperty, PointerProperty, StringProperty)
 
 from ..solver import Settings
+from ..solver.api import MODE_BETA
 from . import live
 
 DEFAULTS = {f.name: f.default for f in dataclasses.fields(Settings)}
-SOLVER_FIELDS = ("alpha", "beta", "thickness", "max_iters", "tolerance", "landmark_tolerance",
-                 "backend")
-#: Settings shown in the panel, in order ("smoothness" is α on a log10 slider).
-PANEL_FIELDS = ("smoothness", "beta", "thickness", "landmark_tolerance", "max_iters", "tolerance",
-                "backend")
+SOLVER_FIELDS = ("mode", "alpha", "thickness", "max_iters", "tolerance", "landmark_tolerance",
+                 "follow_loose_parts", "backend")
+#: Settings shown in the panel's Settings box, in order ("smoothness" is α on a log10 slider;
+#: mode, falloff and protect group sit in the main panel).
+PANEL_FIELDS = ("follow_loose_parts", "smoothness", "custom_bias", "beta", "thickness",
+                "landmark_tolerance", "max_iters", "tolerance", "backend")
 SMOOTHNESS_MIN, SMOOTHNESS_MAX = -10.0, 2.0  # log10 α shown by the slider (α = 0 shows as -10)
 
 
@@ -87,10 +89,38 @@ class MeshSettings(bpy.types.PropertyGroup):
         "a whole part uniformly). While landmarks are not reached the solve lowers α tenfold "
         f"whenever progress stalls, down to {DEFAULTS['alpha_min']:g}; that floor trades "
         "landmark accuracy for smoothness")
+    mode: EnumProperty(
+        name="Mode", default=DEFAULTS["mode"],
+        items=[('edit', "Edit", "Change the shape only where the landmarks need it: the surface "
+                "stretches and bends near the pull, the rest keeps its size and form. The change "
+                "spreads farther only while a landmark is not reached"),
+               ('grow', "Grow", "Let whole parts grow, shrink or stretch freely: one pulled point "
+                "can scale up everything it is attached to (e.g. a bigger bunny from one ear)")],
+        description="What a pull may change")
+    falloff: FloatProperty(
+        name="Falloff", default=100.0 * DEFAULTS["falloff"], min=0.0, soft_max=100.0,
+        precision=1, subtype='PERCENTAGE',
+        description="Like Proportional Editing: the shape changes only within this distance of "
+        "the pulled landmarks, in % of the mesh size (bounding-box diagonal, straight-line), and "
+        "blends smoothly into the untouched rest. 0 = no limit")
+    protect_group: StringProperty(
+        name="Protect Group",
+        description="Vertex group painted over regions that must keep their shape: weight 1 "
+        "keeps a region exactly as it is (it may still move and turn as a whole), lower weights "
+        "resist less")
+    follow_loose_parts: BoolProperty(
+        name="Loose Parts Follow", default=DEFAULTS["follow_loose_parts"],
+        description="Parts with no landmark and no anchor (eyes, teeth, buttons) move with the "
+        "surface nearest to them (and scale with it in Grow mode). Off: they stay where they are")
+    custom_bias: BoolProperty(
+        name="Custom Shape Bias",
+        description="Set the pull toward the input shape by hand instead of the mode's "
+        f"(Edit {MODE_BETA['edit']:g}, Grow {MODE_BETA['grow']:g})")
     beta: FloatProperty(
-        name="Shape Bias", default=DEFAULTS["beta"], min=0.0, soft_max=1.0, precision=5,
-        description="Pull toward the input shape. 0 lets parts grow or shrink freely; higher "
-        "keeps more of the original proportions but may leave landmarks short of their targets")
+        name="Shape Bias", default=MODE_BETA["edit"], min=0.0, soft_max=1.0, precision=5,
+        description="Pull toward the input shape (with Custom Shape Bias). 0 lets parts grow or "
+        "shrink freely; higher keeps more of the original proportions. In Edit mode this is "
+        "where the solve starts: it relaxes the pull while landmarks are not reached")
     thickness: FloatProperty(
         name="Thickness", default=DEFAULTS["thickness"], min=1e-6, soft_max=0.05, precision=4,
         step=0.01,
@@ -148,6 +178,8 @@ class MeshSettings(bpy.types.PropertyGroup):
 
     def solver_settings(self, **overrides):
         values = {name: _clean(getattr(self, name)) for name in SOLVER_FIELDS}
+        values["falloff"] = _clean(self.falloff / 100.0)
+        values["beta"] = _clean(self.beta) if self.custom_bias else None
         values.update(overrides)
         return Settings().replace(**values)
 

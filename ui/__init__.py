@@ -62,6 +62,9 @@ class PLASTIC_DEFORM_PT_main(_Panel, bpy.types.Panel):
         row.operator("plastic_deform.rebind_landmarks", icon='FILE_REFRESH')
         layout.operator("plastic_deform.bind_landmarks", icon='LINKED')
         layout.prop_search(s, "anchor_group", obj, "vertex_groups", text="Anchors")
+        layout.row().prop(s, "mode", expand=True)
+        layout.prop(s, "falloff")
+        layout.prop_search(s, "protect_group", obj, "vertex_groups", text="Protect")
         self.draw_solve(layout, obj)
 
     def draw_solve(self, layout, obj):
@@ -110,7 +113,9 @@ class PLASTIC_DEFORM_PT_settings(_Panel, bpy.types.Panel):
         layout.use_property_split = True
         s = data.mesh_for(context).plastic_deform
         for name in props.PANEL_FIELDS:
-            layout.prop(s, name)
+            row = layout.row()
+            row.active = name != "beta" or s.custom_bias
+            row.prop(s, name)
         layout.separator()
         layout.prop(s, "key_name")
         layout.prop(s, "new_key")

@@ -65,9 +65,11 @@ def test_panel_idle_running_and_after(gated):
                               obj.plastic_deform, "active_index"), {"rows": 4}) in log
     assert any(a and a[0] == "plastic_deform.solve" for n, a, kw in log if n == "operator")
     assert ("prop", (obj.plastic_deform, "live"), {"toggle": True, "icon": 'REC'}) in log
+    main = [a[1] for n, a, kw in log if n in ("prop", "prop_search")]
+    assert ["mode", "falloff", "protect_group"] == [m for m in main if m in ("mode", "falloff", "protect_group")]
     shown = [a[1] for n, a, kw in _draw(PLASTIC_DEFORM_PT_settings) if n == "prop"]
-    assert shown[:7] == ["smoothness", "beta", "thickness", "landmark_tolerance", "max_iters",
-                         "tolerance", "backend"]
+    assert shown[:9] == ["follow_loose_parts", "smoothness", "custom_bias", "beta", "thickness",
+                         "landmark_tolerance", "max_iters", "tolerance", "backend"]
     for name in shown:
         assert name in type(obj.plastic_deform).bl_rna.properties, name
 
