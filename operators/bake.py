@@ -22,8 +22,8 @@ from . import data, jobs
 from .common import cancel_modal, leave_edit_mode, modal_tick, report_end, run_modal
 
 BAKED = "plastic_deform_bake"  # Key datablock ID property: names of the keys of the last bake
-_STATE_PROPS = (data.STATE, data.STATE_TRIS, data.STATE_ALPHA, data.STATE_THICKNESS,
-                data.STATE_KEY, data.STATE_SHAPE)
+_STATE_PROPS = (data.STATE, data.STATE_TRIS, *data.STATE_CONTINUATION, data.STATE_KEY,
+                data.STATE_SHAPE)
 
 _bakes = {}  # object session_uid -> running Bake
 

@@ -16,6 +16,11 @@ STATE = "plastic_deform_state"  # mesh ID property: (m, 6) plastic state, flatte
 STATE_TRIS = "plastic_deform_tris"  # fingerprint of the loop triangles the state belongs to
 STATE_ALPHA = "plastic_deform_alpha"  # smoothness weight the state's continuation reached
 STATE_THICKNESS = "plastic_deform_thickness"  # shell thickness it reached (fraction of the size)
+STATE_BETA = "plastic_deform_beta"  # shape bias it reached (edit mode)
+STATE_SPREAD = "plastic_deform_spread"  # widening of the edit's cheap region it reached
+#: The continuation a warm start resumes: property name -> PlasticState field.
+STATE_CONTINUATION = {STATE_ALPHA: "alpha", STATE_THICKNESS: "thickness", STATE_BETA: "beta",
+                      STATE_SPREAD: "spread"}
 STATE_KEY = "plastic_deform_key"  # shape key holding the shape that state produced
 STATE_SHAPE = "plastic_deform_shape"  # fingerprint of topology + Basis when that key was written
 STRETCH = "Plastic Stretch"  # face color attribute: red grows, blue shrinks, white unchanged
@@ -209,16 +214,16 @@ def gather(obj, **overrides):
 
 
 def saved_state(mesh, tris, topo=None, verts=None):
-    """The plastic state of the last solve, if it belongs to these triangles, with the α and
-    thickness its continuation reached and, while the shape key it wrote still exists and the
-    topology and Basis are those it was solved on, that key's coordinates as the starting shape
-    (thin shells have several equilibria: starting there finds the same one)."""
+    """The plastic state of the last solve, if it belongs to these triangles, with the α,
+    thickness, bias and spread its continuation reached and, while the shape key it wrote still
+    exists and the topology and Basis are those it was solved on, that key's coordinates as the
+    starting shape (thin shells have several equilibria: starting there finds the same one)."""
     if STATE not in mesh or mesh.get(STATE_TRIS) != _digest(tris):
         return None
-    alpha, thickness = mesh.get(STATE_ALPHA), mesh.get(STATE_THICKNESS)
-    state = PlasticState.from_array(np.array(mesh[STATE], np.float64).reshape(-1, 6),
-                                    None if alpha is None else float(alpha),
-                                    None if thickness is None else float(thickness))
+    state = PlasticState.from_array(np.array(mesh[STATE], np.float64).reshape(-1, 6))
+    for name, field in STATE_CONTINUATION.items():
+        if mesh.get(name) is not None:
+            setattr(state, field, float(mesh[name]))
     keys = mesh.shape_keys
     key = keys.key_blocks.get(mesh.get(STATE_KEY, "")) if keys else None
     if key is not None and key != keys.reference_key:
@@ -278,14 +283,15 @@ def write_key(problem, vertices, key_name=None):
 
 def write(problem, result, key_name=None):
     """Write ``result`` as a shape key relative to Basis (see :func:`write_key`) and keep its
-    plastic state on the mesh, with the α and thickness it reached. Returns the key name."""
+    plastic state on the mesh, with the continuation it reached. Returns the key name."""
     key = write_key(problem, result.vertices, key_name)
     mesh = key.id_data.user  # the Key datablock belongs to this mesh
     plastic = result.plastic
     state = np.asarray(plastic.as_array(), np.float64)
     mesh[STATE] = state.ravel()
     mesh[STATE_TRIS] = _digest(problem.triangles)
-    for name, value in ((STATE_ALPHA, plastic.alpha), (STATE_THICKNESS, plastic.thickness)):
+    for name, field in STATE_CONTINUATION.items():
+        value = getattr(plastic, field)
         if value is None:
             mesh.pop(name, None)
         else:

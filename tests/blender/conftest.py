@@ -66,7 +66,7 @@ else:
         monkeypatch.setattr(jobs, "use_process", lambda: False)
 
         def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, *,
-                  progress=None, cancel=None, warm_start=None, weights=None):
+                  progress=None, cancel=None, warm_start=None, weights=None, protect=None):
             calls.append(threading.current_thread())
             it = solver.Iteration(0, 1.0, 0.1, 0.1, 0.0, 0.0)
             progress(it, vertices)

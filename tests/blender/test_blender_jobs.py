@@ -361,7 +361,7 @@ def _stub_solver(monkeypatch, offsets, finish=True):
     gate = threading.Semaphore(0)
 
     def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, *,
-              progress=None, cancel=None, warm_start=None, weights=None):
+              progress=None, cancel=None, warm_start=None, weights=None, protect=None):
         its, out = [], np.array(vertices)
         for i, off in enumerate(offsets):
             while not gate.acquire(timeout=0.001):

@@ -156,6 +156,28 @@ def test_anchor_vertex_group():
         _solve(obj)
 
 
+def test_mode_falloff_and_protect_group_reach_the_solver():
+    obj = u.make_sphere()
+    _fast(obj)
+    verts = data.base_coords(obj.data)
+    band = np.flatnonzero(np.abs(verts[:, 2]) < 0.3).tolist()
+    obj.vertex_groups.new(name="Keep").add(band, 1.0, 'REPLACE')
+    s = obj.plastic_deform
+    s.mode, s.falloff, s.protect_group = 'grow', 60.0, "Keep"
+    u.pole_setup(obj)
+    problem = data.gather(obj)
+    assert (problem.settings.mode, problem.settings.falloff) == ("grow", pytest.approx(0.6))
+    np.testing.assert_array_equal(np.flatnonzero(problem.protect == 1.0), band)
+    assert _solve(obj) == {'FINISHED'}
+    tris, _ = data.triangles(obj.data)
+    state = data.saved_state(obj.data, tris).as_array()
+    held = np.isin(problem.triangles, band).all(axis=1)
+    np.testing.assert_allclose(state[held], np.tile([1, 0, 1, 0, 0, 0], (held.sum(), 1)), atol=1e-6)
+    s.protect_group = "Gone"
+    with pytest.raises(RuntimeError, match="Protect vertex group 'Gone' no longer exists"):
+        _solve(obj)
+
+
 def test_undo_restores_previous_state():
     bpy.ops.ed.undo_push(message="start")  # the bpy module starts with undo off
     obj = u.make_sphere()
