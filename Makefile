@@ -1,32 +1,40 @@
 # Developer entry points. `make demo` and `make test` bootstrap everything they need.
 PYTHON311 ?= python3.11
-VENV      := .venv
-VENV_NP2  := .venv-np2
-VENV_BPY5 := .venv-bpy5
-SITE       = lib/python3.11/site-packages
+# The first python3.13 that runs: a pyenv shim on PATH may exist without its version selected.
+PYTHON313 ?= $(shell for p in python3.13 $$HOME/.pyenv/versions/3.13*/bin/python3.13; do \
+                 "$$p" -c '' 2>/dev/null && { command -v "$$p"; break; }; done)
+VENV       := .venv
+VENV_NP2   := .venv-np2
+VENV_BPY5  := .venv-bpy5
+VENV_BPY52 := .venv-bpy52
 
-.PHONY: demo demo-cli test test-np1 test-np2 test-bpy5 test-all extension bench clean
+.PHONY: demo demo-cli test test-np1 test-np2 test-bpy5 test-bpy52 test-all extension bench clean
 
-# A venv for one requirements file; the repository root is importable as `plastic_deform`
-# through a symlink farm + .pth file (the root *is* the extension package).
+# A venv for one requirements file and interpreter; the repository root is importable as
+# `plastic_deform` through a symlink farm + .pth file (the root *is* the extension package).
 define make_venv
+	$(if $(3),,$(error no Python for $(1): install it or set PYTHON311 / PYTHON313))
 	rm -rf $(1)
-	$(PYTHON311) -m venv $(1)
+	$(3) -m venv $(1)
 	$(1)/bin/pip install --quiet --disable-pip-version-check -r $(2)
 	mkdir -p $(1)/pkg
 	ln -sfn $(CURDIR) $(1)/pkg/plastic_deform
-	echo "$(CURDIR)/$(1)/pkg" > $(1)/$(SITE)/plastic_deform_root.pth
+	site=$$($(1)/bin/python -c 'import sysconfig; print(sysconfig.get_path("purelib"))') && \
+	    echo "$(CURDIR)/$(1)/pkg" > "$$site/plastic_deform_root.pth"
 	cp $(2) $(1)/.requirements
 endef
 
 $(VENV)/.requirements: requirements/py311-np1.txt
-	$(call make_venv,$(VENV),$<)
+	$(call make_venv,$(VENV),$<,$(PYTHON311))
 
 $(VENV_NP2)/.requirements: requirements/py311-np2.txt
-	$(call make_venv,$(VENV_NP2),$<)
+	$(call make_venv,$(VENV_NP2),$<,$(PYTHON311))
 
 $(VENV_BPY5)/.requirements: requirements/py311-bpy5.txt
-	$(call make_venv,$(VENV_BPY5),$<)
+	$(call make_venv,$(VENV_BPY5),$<,$(PYTHON311))
+
+$(VENV_BPY52)/.requirements: requirements/py313-bpy52.txt
+	$(call make_venv,$(VENV_BPY52),$<,$(PYTHON313))
 
 # The demo in Blender (bpy module): grow the bunny through the add-on's operators, save
 # out/demo.blend (shape key "Plastic Deform") and render out/demo.png (before | after).
@@ -74,4 +82,4 @@ bench: $(VENV)/.requirements
 	$(VENV)/bin/python bench/render.py
 
 clean:
-	rm -rf $(VENV) $(VENV_NP2) $(VENV_BPY5) out build dist
+	rm -rf $(VENV) $(VENV_NP2) $(VENV_BPY5) $(VENV_BPY52) out build dist
