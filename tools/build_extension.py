@@ -2,15 +2,17 @@
 
     .venv/bin/python tools/build_extension.py [--platforms linux-x64 ...] [--out dist] [--offline]
 
-1. Downloads the scipy, libigl and cvxopt wheels (versions pinned in requirements/py311-np1.txt) for each
-   platform and CPython 3.11 into ``wheels/<platform>/`` (gitignored; reused when present):
-   ``pip download --only-binary=:all: --no-deps --python-version 3.11 --platform TAG``. numpy is
-   never bundled: Blender ships its own (1.2x in 4.2-5.0).
+1. Downloads the scipy, libigl and cvxopt wheels for each platform and each Python in PYTHONS
+   (versions pinned in that Python's requirements file) into ``wheels/<platform>/`` (gitignored;
+   reused when present): ``pip download --only-binary=:all: --no-deps --python-version X.Y
+   --platform TAG``. numpy is never bundled: Blender ships its own.
 2. Stages the repository in ``build/extension/`` (a plain copy: the CLI skips symlinks) with the
    wheels under ``wheels/`` and a generated ``blender_manifest.toml``: the repository's manifest
-   plus ``wheels = [...]``, ``platforms = [...]`` and ``blender_version_max`` (the cp311 wheels
-   do not load in Blender 5.1+, which moved to Python 3.13). The repository's manifest is never
-   edited; its ``[build] paths_exclude_pattern`` keeps tests, benchmarks and tooling out.
+   plus ``wheels = [...]`` and ``platforms = [...]``. At install time Blender keeps the wheels
+   whose platform and Python tags match it (an abi3 wheel serves any newer Python), then the
+   newest version per package, so one zip serves every Python in PYTHONS. The repository's
+   manifest is never edited; its ``[build] paths_exclude_pattern`` keeps tests, benchmarks and
+   tooling out.
 3. Runs ``blender_ext.py build --split-platforms`` (from the bpy wheel) into ``dist/`` and
    ``blender_ext.py validate`` on every zip. Exit status non-zero on any failure.
 
@@ -27,9 +29,9 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-PYTHON_VERSION = "3.11"  # Blender 4.2-4.5 and 5.0
-BLENDER_VERSION_MAX = "5.1.0"  # exclusive: 5.1 uses Python 3.13
-PACKAGES = ("scipy", "libigl", "cvxopt")  # never numpy; cvxopt has no macOS cp311 wheel
+# Blender's Python -> the requirements file pinning its wheels (3.11: Blender 4.2-5.0; 3.13: 5.1+).
+PYTHONS = {"3.11": "py311-np1.txt", "3.13": "py313-bpy52.txt"}
+PACKAGES = ("scipy", "libigl", "cvxopt")  # never numpy; cvxopt has no macOS wheel
 
 # pip --platform tags per Blender platform. pip expands a macOS tag to the older versions
 # (macosx_12_0 -> 11_0, 10_x) but not a manylinux one, so Linux lists its tags. Blender 4.2 needs
@@ -42,9 +44,8 @@ PLATFORMS = {
     "macos-x64": ("macosx_11_0_x86_64",),
 }
 
-# Top-level entries never copied into the staging tree (environments, outputs, VCS).
-STAGE_SKIP = {".git", ".venv", ".venv-np2", "out", "build", "dist", "wheels", ".pytest_cache",
-              "__pycache__"}
+# Top-level entries never copied into the staging tree (outputs; dot entries: venvs, VCS).
+STAGE_SKIP = {"out", "build", "dist", "wheels", "__pycache__"}
 
 
 class BuildError(Exception):
@@ -65,8 +66,9 @@ def cli_path():
     return found[-1]
 
 
-def pins(path=REPO / "requirements" / "py311-np1.txt"):
-    """``{package: version}`` for PACKAGES from the requirements file."""
+def pins(python):
+    """``{package: version}`` for PACKAGES from the requirements file of ``python``."""
+    path = REPO / "requirements" / PYTHONS[python]
     found = {}
     for line in path.read_text(encoding="utf-8").splitlines():
         m = re.match(r"^\s*([A-Za-z0-9_.-]+)\s*==\s*([^\s;#]+)", line)
@@ -78,42 +80,59 @@ def pins(path=REPO / "requirements" / "py311-np1.txt"):
     return found
 
 
-def cached_wheel(directory, package, version):
+def serves(wheel, python):
+    """Whether Blender installs the wheel file on CPython ``python`` ("3.13"): its own tag, a
+    major-only tag ("py3"), or a stable-ABI (abi3) wheel for an older 3.x."""
+    py_tags, abi = wheel.removesuffix(".whl").split("-")[-3:-1]
+    want = tuple(int(v) for v in python.split("."))
+    for tag in py_tags.split("."):
+        m = re.fullmatch(r"(?:cp|py)(\d)(\d*)", tag)
+        if m is None:
+            continue
+        have = (int(m[1]), int(m[2])) if m[2] else (int(m[1]),)
+        if have in (want, want[:1]) or ("abi3" in abi.split(".") and have[0] == want[0]
+                                        and have <= want):
+            return True
+    return False
+
+
+def cached_wheel(directory, package, version, python):
     name = package.replace("-", "_")
-    hits = sorted(directory.glob(f"{name}-{version}-*.whl"))
+    hits = sorted(w for w in directory.glob(f"{name}-{version}-*.whl") if serves(w.name, python))
     return hits[0] if hits else None
 
 
-def fetch(platform, versions, wheels_dir, offline=False, log=print):
-    """Wheels for ``platform``: ``({package: Path}, [notes])``. A missing libigl or cvxopt wheel
-    is a note (the add-on falls back to the numpy/scipy kernels, SuperLU); a missing scipy is an
-    error."""
+def fetch(platform, python, versions, wheels_dir, offline=False, log=print):
+    """Wheels for ``platform`` and ``python``: ``({package: Path}, [notes])``. A missing libigl
+    or cvxopt wheel is a note (the add-on falls back to the numpy/scipy kernels, SuperLU); a
+    missing scipy is an error."""
     directory = wheels_dir / platform
     directory.mkdir(parents=True, exist_ok=True)
     tags = PLATFORMS[platform]
     got, notes = {}, []
+    where = f"{platform} Python {python}"
     for package in PACKAGES:
         version = versions[package]
-        wheel = cached_wheel(directory, package, version)
+        wheel = cached_wheel(directory, package, version, python)
         if wheel is None and not offline:
             cmd = [sys.executable, "-m", "pip", "download", "--disable-pip-version-check",
-                   "--quiet", "--only-binary=:all:", "--no-deps", "--python-version",
-                   PYTHON_VERSION, "--implementation", "cp",
-                   *(a for t in tags for a in ("--platform", t)), "-d", str(directory),
-                   f"{package}=={version}"]
-            log(f"download {package}=={version} for {platform} ({', '.join(tags)})")
+                   "--quiet", "--only-binary=:all:", "--no-deps", "--python-version", python,
+                   "--implementation", "cp", *(a for t in tags for a in ("--platform", t)),
+                   "-d", str(directory), f"{package}=={version}"]
+            log(f"download {package}=={version} for {where} ({', '.join(tags)})")
             run = subprocess.run(cmd, capture_output=True, text=True)
-            wheel = cached_wheel(directory, package, version)
+            wheel = cached_wheel(directory, package, version, python)
             if wheel is None:
                 err = (run.stderr.strip().splitlines() or ["pip failed"])[-1]
                 if package == "scipy":
-                    raise BuildError(f"no scipy=={version} wheel for {platform}: {err}")
-                notes.append(f"{platform}: no {package}=={version} wheel ({err}); built without it")
+                    raise BuildError(f"no scipy=={version} wheel for {where}: {err}")
+                notes.append(f"{where}: no {package}=={version} wheel ({err}); built without it")
                 continue
         if wheel is None:
             if package == "scipy":
-                raise BuildError(f"--offline and no cached scipy=={version} wheel in {directory}")
-            notes.append(f"{platform}: no cached {package} wheel (--offline); built without it")
+                raise BuildError(f"--offline and no cached scipy=={version} wheel for {where} "
+                                 f"in {directory}")
+            notes.append(f"{where}: no cached {package} wheel (--offline); built without it")
             continue
         got[package] = wheel
     return got, notes
@@ -122,11 +141,10 @@ def fetch(platform, versions, wheels_dir, offline=False, log=print):
 def generated_manifest(wheels, platforms, source=REPO / "blender_manifest.toml"):
     """The repository manifest plus the generated keys, inserted before the first table."""
     text = source.read_text(encoding="utf-8")
-    for key in ("wheels", "platforms", "blender_version_max"):
+    for key in ("wheels", "platforms", "blender_version_max"):  # the zip serves every Blender
         if re.search(rf"^\s*{key}\s*=", text, re.M):
             raise BuildError(f"{source} sets '{key}' by hand; tools/build_extension.py generates it")
     lines = ["", "# Generated by tools/build_extension.py (not in the repository's manifest).",
-             f'blender_version_max = "{BLENDER_VERSION_MAX}"',
              "platforms = [" + ", ".join(f'"{p}"' for p in platforms) + "]",
              "wheels = ["] + [f'  "./wheels/{w}",' for w in wheels] + ["]", ""]
     block = "\n".join(lines)
@@ -140,7 +158,8 @@ def stage(stage_dir, wheel_paths, manifest_text):
     stage_dir.mkdir(parents=True)
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc", ".pytest_cache")
     for entry in REPO.iterdir():
-        if entry.name in STAGE_SKIP or entry.name == "blender_manifest.toml" or entry.is_symlink():
+        if (entry.name in STAGE_SKIP or entry.name.startswith(".") or entry.is_symlink()
+                or entry.name == "blender_manifest.toml"):
             continue
         if entry.is_dir():
             shutil.copytree(entry, stage_dir / entry.name, ignore=ignore, symlinks=True)
@@ -169,14 +188,15 @@ def build(platforms=tuple(PLATFORMS), out=REPO / "dist", wheels_dir=REPO / "whee
     if unknown:
         raise BuildError(f"unknown platform(s) {', '.join(sorted(unknown))}; "
                          f"known: {', '.join(PLATFORMS)}")
-    versions = pins()
+    versions = {python: pins(python) for python in PYTHONS}
     per_platform, notes = {}, []
     for platform in platforms:
-        got, n = fetch(platform, versions, Path(wheels_dir), offline, log)
-        per_platform[platform] = got
-        notes += n
-    wheel_paths = sorted({w for got in per_platform.values() for w in got.values()},
-                         key=lambda p: p.name)
+        per_platform[platform] = set()
+        for python in PYTHONS:
+            got, n = fetch(platform, python, versions[python], Path(wheels_dir), offline, log)
+            per_platform[platform] |= set(got.values())
+            notes += n
+    wheel_paths = sorted(set().union(*per_platform.values()), key=lambda p: p.name)
     stage(Path(stage_dir), wheel_paths, generated_manifest([w.name for w in wheel_paths], platforms))
 
     out = Path(out)
@@ -196,7 +216,7 @@ def build(platforms=tuple(PLATFORMS), out=REPO / "dist", wheels_dir=REPO / "whee
         code, vtext = blender_ext("validate", str(zip_path))
         if code != 0:
             raise BuildError(f"blender_ext.py validate {zip_path.name} failed:\n{vtext}")
-        built.append((zip_path, sorted(w.name for w in per_platform[platform].values())))
+        built.append((zip_path, sorted(w.name for w in per_platform[platform])))
     return built, notes
 
 

@@ -1,8 +1,9 @@
 """The installable extension: build the linux-x64 zip with tools/build_extension.py (Blender's
 extension CLI from the bpy wheel), check what is inside, validate it, install it into an empty
-Blender user directory and solve through the installed module.
+Blender user directory and solve through the installed module with the wheels of the running
+Python (3.11 for bpy 4.2/5.0, 3.13 for bpy 5.2).
 
-Only linux-x64 is built here (one ~55 MB zip; wheels cached in ``wheels/``, downloaded on the
+Only linux-x64 is built here (one ~150 MB zip; wheels cached in ``wheels/``, downloaded on the
 first run). Without the bpy module the tests are skipped; without network and without cached
 wheels the build is skipped with the reason.
 """
@@ -58,7 +59,7 @@ def test_generated_manifest_keys_and_refuses_hand_written(tmp_path):
     data = tomllib.loads(text)
     assert data["wheels"] == ["./wheels/scipy-1.14.1-cp311-cp311-win_amd64.whl"]
     assert data["platforms"] == ["windows-x64"]
-    assert data["blender_version_max"] == build_extension.BLENDER_VERSION_MAX
+    assert "blender_version_max" not in data  # one zip for every Blender from 4.2
     assert data["id"] == "plastic_deform" and "paths_exclude_pattern" in data["build"]
     assert "wheels" not in tomllib.loads(src.read_text(encoding="utf-8"))  # never by hand
     bad = tmp_path / "blender_manifest.toml"
@@ -68,8 +69,20 @@ def test_generated_manifest_keys_and_refuses_hand_written(tmp_path):
 
 
 def test_pins_follow_the_requirements():
-    pins = build_extension.pins()
-    assert set(pins) == {"scipy", "libigl", "cvxopt"} and pins["scipy"].startswith("1.14.")
+    pins = {python: build_extension.pins(python) for python in build_extension.PYTHONS}
+    assert set(pins) == {"3.11", "3.13"}
+    assert all(set(p) == {"scipy", "libigl", "cvxopt"} for p in pins.values())
+    assert pins["3.11"]["scipy"].startswith("1.14.") and pins["3.13"]["scipy"].startswith("1.18.")
+
+
+@pytest.mark.parametrize("wheel, pythons", [
+    ("scipy-1.14.1-cp311-cp311-win_amd64.whl", {"3.11"}),
+    ("scipy-1.18.1-cp313-cp313-win_amd64.whl", {"3.13"}),
+    ("libigl-2.6.3-cp312-abi3-win_amd64.whl", {"3.12", "3.13"}),
+    ("pkg-1.0-py3-none-any.whl", {"3.11", "3.12", "3.13"}),
+])
+def test_serves_the_pythons_blender_would_install_the_wheel_on(wheel, pythons):
+    assert {p for p in ("3.11", "3.12", "3.13") if build_extension.serves(wheel, p)} == pythons
 
 
 @needs_bpy
@@ -81,9 +94,11 @@ def test_zip_holds_the_addon_and_wheels_but_no_numpy_or_dev_files(linux_zip):
                      "operators/api.py", "operators/ops.py", "ui/__init__.py"):
         assert required in names
     wheels = sorted(n for n in names if n.endswith(".whl"))
-    assert [w.split("/")[0] for w in wheels] == ["wheels"] * 3
-    assert [os.path.basename(w).split("-")[:3] for w in wheels] == [
-        ["cvxopt", "1.3.3", "cp311"], ["libigl", "2.6.3", "cp311"], ["scipy", "1.14.1", "cp311"]]
+    assert [w.split("/")[0] for w in wheels] == ["wheels"] * 6
+    assert [os.path.basename(w).split("-")[:4] for w in wheels] == [  # Python 3.11 and 3.13
+        ["cvxopt", "1.3.3", "cp311", "cp311"], ["cvxopt", "1.3.3", "cp313", "cp313"],
+        ["libigl", "2.6.3", "cp311", "cp311"], ["libigl", "2.6.3", "cp312", "abi3"],
+        ["scipy", "1.14.1", "cp311", "cp311"], ["scipy", "1.18.1", "cp313", "cp313"]]
     assert all("manylinux" in w for w in wheels)
     for n in names:
         top = n.split("/")[0]
@@ -104,14 +119,14 @@ def test_blender_validate_passes(linux_zip):
 
 INSTALL = textwrap.dedent("""
     import importlib, importlib.machinery, os, sys, tempfile
-    zip_path = sys.argv[1]
+    zip_path, scipy_version = sys.argv[1:3]
     home = tempfile.mkdtemp(prefix="plastic_deform_install_")
     os.environ["BLENDER_USER_RESOURCES"] = home
 
     class InstalledOnly:
-        # scipy and igl must come from the wheels the extension installed, not from the venv.
+        # scipy, igl and cvxopt must come from the wheels the extension installed, not the venv.
         def find_spec(self, name, path=None, target=None):
-            if path is None and name in ("scipy", "igl"):
+            if path is None and name in ("scipy", "igl", "cvxopt"):
                 local = [p for p in sys.path if p.startswith(home)]
                 spec = importlib.machinery.PathFinder.find_spec(name, local)
                 if spec is None:
@@ -135,9 +150,11 @@ INSTALL = textwrap.dedent("""
     empties[0].location.z += 0.3
     result = api.solve(obj, max_iters=5)
     assert obj.data.shape_keys.key_blocks.get("Plastic Deform") is not None
-    import scipy, igl
-    for mod in (scipy, igl):
+    import scipy, igl, cvxopt
+    for mod in (scipy, igl, cvxopt):
         assert mod.__file__.startswith(home), mod.__file__
+    assert scipy.__version__ == scipy_version, (scipy.__version__, scipy_version)
+    assert result.backend == "igl+cholmod", result.backend
     print(f"INSTALL OK {result.landmark_error_diag100:.3g} backend={result.backend} "
           f"scipy={scipy.__version__}", flush=True)
     os._exit(0)  # the bpy 4.2 module segfaults at exit after add-ons registered callbacks
@@ -146,8 +163,12 @@ INSTALL = textwrap.dedent("""
 
 @needs_bpy
 def test_installs_into_an_empty_blender_and_solves(linux_zip):
+    """Blender installs this Python's wheels of the two: its scipy pin, libigl and CHOLMOD."""
     env = {k: v for k, v in os.environ.items()
-           if k not in ("BLENDER_USER_RESOURCES", "PYTHONPATH")}
-    run = subprocess.run([sys.executable, "-c", INSTALL, str(linux_zip)], capture_output=True,
-                         text=True, timeout=300, env=env, cwd=str(linux_zip.parent))
+           if k not in ("BLENDER_USER_RESOURCES", "PYTHONPATH", "PLASTIC_DEFORM_BACKEND")}
+    python = "{}.{}".format(*sys.version_info[:2])
+    scipy_version = build_extension.pins(python)["scipy"]
+    run = subprocess.run([sys.executable, "-c", INSTALL, str(linux_zip), scipy_version],
+                         capture_output=True, text=True, timeout=300, env=env,
+                         cwd=str(linux_zip.parent))
     assert run.returncode == 0 and "INSTALL OK" in run.stdout, run.stdout + run.stderr
