@@ -48,7 +48,7 @@ demo-cli: $(VENV)/.requirements
 	    tools/demo/bunny.off tools/demo/bunny_grow.json \
 	    -o out/demo.obj --report out/demo_report.json
 
-test: test-np1 test-np2 test-bpy5
+test: test-np1 test-np2 test-bpy5 test-bpy52
 
 # `make test` already builds, validates and installs the linux-x64 zip (tests/package, ~5 s with
 # cached wheels); test-all also builds and validates the zips of all four platforms.
@@ -62,15 +62,26 @@ test-bpy5: $(VENV_BPY5)/.requirements
 extension: $(VENV)/.requirements
 	$(VENV)/bin/python tools/build_extension.py --out dist
 
-# Solver paths (solver/backend.py): auto = libigl topology + SuperLU; igl = libigl throughout;
-# python = numpy + scipy only. Every solver test runs on both product paths, igl (numpy 1.26) and
-# python (numpy 2), the long paper cases included; everything but the paper cases also on auto.
+# Solver paths (solver/backend.py): auto = libigl topology + CHOLMOD (SuperLU without cvxopt);
+# igl = libigl throughout; python = numpy + scipy only. The solver tests run on auto (numpy 1.26)
+# and on each product path in two environments: igl on numpy 1.26 and 2.5, python on numpy 2.3 and
+# 2.5. The long paper cases run once per product path, to keep CI short: igl on numpy 1.26, python
+# on numpy 2.5 (test-bpy52).
+NO_PAPER := --ignore=tests/solver/test_paper_cases.py
+
 test-np1: $(VENV)/.requirements
-	$(VENV)/bin/python -m pytest -q tests --ignore=tests/solver/test_paper_cases.py
+	$(VENV)/bin/python -m pytest -q tests $(NO_PAPER)
 	PLASTIC_DEFORM_BACKEND=igl $(VENV)/bin/python -m pytest -q tests/solver
 
 test-np2: $(VENV_NP2)/.requirements
-	PLASTIC_DEFORM_BACKEND=python $(VENV_NP2)/bin/python -m pytest -q tests/solver
+	PLASTIC_DEFORM_BACKEND=python $(VENV_NP2)/bin/python -m pytest -q tests/solver $(NO_PAPER)
+
+# Blender 5.2 LTS (Python 3.13, its numpy 2.5): the solver on both product paths, then the add-on
+# and package tests (the zip installs its cp313 wheels there).
+test-bpy52: $(VENV_BPY52)/.requirements
+	PLASTIC_DEFORM_BACKEND=python $(VENV_BPY52)/bin/python -m pytest -q tests/solver
+	PLASTIC_DEFORM_BACKEND=igl $(VENV_BPY52)/bin/python -m pytest -q tests/solver $(NO_PAPER)
+	$(VENV_BPY52)/bin/python -m pytest -q tests/blender tests/package
 
 # Every case, ours + the peers (needs requirements/bench.txt), then the dH histograms and the
 # side-by-side renders (bench/results/plots/, bench/results/renders/). The timeout is per case and
