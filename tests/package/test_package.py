@@ -63,9 +63,10 @@ def test_generated_manifest_keys_and_refuses_hand_written(tmp_path):
     assert data["id"] == "plastic_deform" and "paths_exclude_pattern" in data["build"]
     assert "wheels" not in tomllib.loads(src.read_text(encoding="utf-8"))  # never by hand
     bad = tmp_path / "blender_manifest.toml"
-    bad.write_text(src.read_text(encoding="utf-8").replace("[build]", 'wheels = []\n[build]', 1))
-    with pytest.raises(build_extension.BuildError, match="by hand"):
-        build_extension.generated_manifest([], ["linux-x64"], bad)
+    for line, match in (("wheels = []", "by hand"), ('blender_version_max = "5.1.0"', "serve")):
+        bad.write_text(src.read_text(encoding="utf-8").replace("[build]", f"{line}\n[build]", 1))
+        with pytest.raises(build_extension.BuildError, match=match):
+            build_extension.generated_manifest([], ["linux-x64"], bad)
 
 
 def test_pins_follow_the_requirements():
