@@ -629,6 +629,27 @@ def _methods(spec, parser):
     return [m for m in names if m not in skipped], skipped
 
 
+def refresh_quality(name, data, out_dir):
+    """Recompute :func:`quality` of ours and of every peer from their saved vertices
+    (``<case>.vertices.npy``, ``<case>.<method>.vertices.npy``), so a new metric reaches results
+    that are not rerun. Returns the methods refreshed."""
+    import numpy as np
+
+    from bench.cases import get_case
+
+    case = get_case(name)
+    stored = [("ours", data)] + [(m, p) for m, p in (data.get("peers") or {}).items()
+                                 if p.get("status") == "ok"]
+    done = []
+    for method, result in stored:
+        path = Path(out_dir) / (f"{name}.vertices.npy" if method == "ours"
+                                else f"{name}.{method}.vertices.npy")
+        if result.get("status") == "ok" and path.is_file():
+            result.update(quality(case, np.load(path)))
+            done.append(method)
+    return done
+
+
 def _run_peers(name, data, methods, skipped, args, bar):
     """Run the peer ``methods`` on case ``name``, store them in ``data["peers"]`` (unavailable
     ones with their reason), add :func:`compare` and write the case file. Returns the number of
@@ -670,6 +691,9 @@ def main(argv=None):
     p.add_argument("--methods", help="comma-separated: ours and/or peers "
                    f"({', '.join(PEER_METHODS)}); default ours + the peers available here; "
                    "'none' only recomputes the comparisons")
+    p.add_argument("--requality", action="store_true",
+                   help="with --methods none: recompute every stored result's quality metrics "
+                        "from its saved vertices")
     p.add_argument("--worker", help=argparse.SUPPRESS)
     p.add_argument("--method", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -697,6 +721,8 @@ def main(argv=None):
             if old is None and not methods:
                 continue                      # --methods none: nothing to recompute
             data = old or {"case": name, "status": "missing", "error": "ours not run yet"}
+            if args.requality and old is not None:
+                bar.show(f"{name}: quality of {', '.join(refresh_quality(name, data, args.out))}")
             failures += _run_peers(name, data, methods, skipped, args, bar)
             bar.done += 1
             continue

@@ -108,6 +108,7 @@ def summary_markdown(results):
             for name, t in timing_rows:
                 lines.append(f"| {name} | " + " | ".join(_f(t.get(k)) for k in keys) + " |")
     lines += target_markdown(results)
+    lines += local_markdown(results)
     lines += peer_markdown(results)
     lines += ["", "## Peers as measured for DESIGN §11 (earlier, for reference)", "",
               "| case | ARAP (libigl) | Blender Laplacian Deform | ShapeOp |", "|---|---|---|---|"]
@@ -148,6 +149,44 @@ TARGETS = (("seconds_per_iteration_fifth_of_paper", "s/it <= 1/5 paper"),
            ("peak_memory_2GB_at_25k_triangles", "memory <= 2 GB at 25k"),
            ("dH_p99_below_every_peer", "dH p99 below peers"),
            ("rms_to_ground_truth_below_every_peer", "RMS to GT below peers"))
+
+
+def _local_cells(metrics):
+    """Changed surface (share of faces whose area changed by > 5%) and the median area ratio of
+    the faces far from every pulled landmark, or '-' for results measured before them."""
+    area = metrics.get("area_ratio") or {}
+    far = (metrics.get("far_area_ratio") or {}).get("median")
+    changed = area.get("changed_surface")
+    return ["-" if changed is None else f"{changed * 100:.0f}%", _f(far)]
+
+
+def local_markdown(results):
+    """One row per case: what each method changed (changed surface / volume change), ours first."""
+    lines = ["", "## What each method changed", "",
+             "Changed surface = share of faces whose area changed by more than 5%; far area = "
+             "median area ratio of the faces farther than 1/3 of the diagonal from every pulled "
+             "landmark (1: the rest of the shape kept its size); loose parts = largest change "
+             "of a loose part's distance to the surface, % of the diagonal.", "",
+             "| case | mode | " + " | ".join(f"{m}: changed / far area / vol" for m in METHOD_ORDER)
+             + " | loose parts (ours) |", "|---|---|" + "---|" * (len(METHOD_ORDER) + 1)]
+    for d in results:
+        if d.get("status") != "ok":
+            continue
+        byname = dict(_methods(d))
+        cells = []
+        for m in METHOD_ORDER:
+            mt = (byname.get(m) or {}).get("metrics")
+            if not mt or (byname[m].get("status") not in (None, "ok")):
+                cells.append("-")
+                continue
+            vol = mt.get("relative_volume_change")
+            cells.append(" / ".join(_local_cells(mt)) + " / "
+                         + ("-" if vol is None else f"{vol * 100:+.0f}%"))
+        drift = (d.get("metrics") or {}).get("loose_part_drift_diag100") or []
+        mode = (d.get("settings") or {}).get("mode", "-")
+        lines.append(f"| {d['case']} | {mode} | " + " | ".join(cells)
+                     + f" | {_f(max(drift)) if drift else '-'} |")
+    return lines
 
 
 def target_markdown(results):
@@ -216,8 +255,8 @@ def peer_markdown(results):
               .get("dH_p99_below_every_peer", {}).get("note")) for d in with_peers]
     lines += [""] + [f"- {case}: {n}" for case, n in notes if n]
     hdr = ["method", "variant", "lm err max", "dH mean", "dH p99", "dH max", "self-int",
-           "broken tri", "vol change", "RMS to GT % diag", "it", "total s", "ours / peer time",
-           "peak MB"]
+           "broken tri", "vol change", "changed surface", "far area", "RMS to GT % diag", "it",
+           "total s", "ours / peer time", "peak MB"]
     for d in with_peers:
         ratio = (d.get("comparison") or {}).get("time_ratio_ours_to_peer") or {}
         lines += ["", f"### {d['case']}", "", f"![dH histogram](plots/{d['case']}_dH.png)", "",
@@ -237,7 +276,7 @@ def peer_markdown(results):
             cells = [m, variant, _f(r["landmark_error_diag100"]["max"]), _f(dh.get("mean")),
                      _f(dh.get("p99")), _f(dh.get("max")), _f(mt.get("self_intersections")),
                      _f((mt.get("flipped_or_collapsed") or {}).get("count")),
-                     "-" if vol is None else f"{vol * 100:+.1f}%",
+                     "-" if vol is None else f"{vol * 100:+.1f}%", *_local_cells(mt),
                      _f(r.get("rms_to_ground_truth_percent_diag")), _f(r.get("iterations")),
                      _f(r.get("total_seconds")), "-" if m == "ours" else _f(ratio.get(m)),
                      _f(r.get("peak_memory_mb"), ".0f")]

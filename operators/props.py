@@ -11,7 +11,7 @@ from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorPro
                        IntProperty, PointerProperty, StringProperty)
 
 from ..solver import Settings
-from ..solver.api import MODE_BETA
+from ..solver.api import MODE_DEFAULTS
 from . import live
 
 DEFAULTS = {f.name: f.default for f in dataclasses.fields(Settings)}
@@ -115,9 +115,9 @@ class MeshSettings(bpy.types.PropertyGroup):
     custom_bias: BoolProperty(
         name="Custom Shape Bias",
         description="Set the pull toward the input shape by hand instead of the mode's "
-        f"(Edit {MODE_BETA['edit']:g}, Grow {MODE_BETA['grow']:g})")
+        f"(Edit {MODE_DEFAULTS['edit']['beta']:g}, Grow {MODE_DEFAULTS['grow']['beta']:g})")
     beta: FloatProperty(
-        name="Shape Bias", default=MODE_BETA["edit"], min=0.0, soft_max=1.0, precision=5,
+        name="Shape Bias", default=MODE_DEFAULTS["edit"]["beta"], min=0.0, soft_max=1.0, precision=5,
         description="Pull toward the input shape (with Custom Shape Bias). 0 lets parts grow or "
         "shrink freely; higher keeps more of the original proportions. In Edit mode this is "
         "where the solve starts: it relaxes the pull while landmarks are not reached")

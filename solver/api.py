@@ -20,7 +20,12 @@ from .reuse import Reuse, fingerprint
 from .shell import Dofs, Shell
 
 
-MODE_BETA = {"edit": 0.1, "grow": 0.0}   # starting bias per mode (Settings.beta = None)
+#: What each mode sets where the settings leave it None: the starting bias β and the weight of
+#: |p|² in the damping metric. ``edit`` damps steps in the L2 norm, so each puts the plastic
+#: change near where the landmarks pull; ``grow`` damps in the smoothness norm, so uniform
+#: growth is a cheap step.
+MODE_DEFAULTS = {"edit": {"beta": 0.1, "damping_l2": 1e4},
+                 "grow": {"beta": 0.0, "damping_l2": 1e-2}}
 
 
 @dataclass(frozen=True)
@@ -76,24 +81,24 @@ class Settings:
     cg_max_iters: int = 200
     cg_tolerance: float = 1e-6
     damping: float = 1e-4              # initial Levenberg–Marquardt μ (in the smoothness metric)
-    damping_l2: float = 1e-2           # weight of |p|² in that metric
+    damping_l2: float = None           # weight of |p|² in that metric (None: the mode's)
     max_displacement: float = 0.25     # largest predicted vertex move per iteration (trust region)
     prealign: bool = True              # shape matching of free rigid motions before iterating
     backend: str = "auto"
 
     def __post_init__(self):
-        if self.mode not in MODE_BETA:
+        if self.mode not in MODE_DEFAULTS:
             raise SolverError(f"unknown mode {self.mode!r}: 'edit' or 'grow'")
-        for name in ("beta", "beta_min", "falloff", "alpha", "alpha_min"):
+        for name in ("beta", "beta_min", "falloff", "alpha", "alpha_min", "damping_l2"):
             value = getattr(self, name)
             if value is not None and not (isinstance(value, (int, float)) and np.isfinite(value)
                                           and value >= 0):
                 raise SolverError(f"setting {name!r} must be a number >= 0, got {value!r}")
 
-    @property
-    def bias(self):
-        """β in use at the start: the explicit ``beta``, else the mode's."""
-        return MODE_BETA[self.mode] if self.beta is None else float(self.beta)
+    def resolved(self, name):
+        """The value of setting ``name`` in use: the explicit one, else the mode's."""
+        value = getattr(self, name)
+        return MODE_DEFAULTS[self.mode][name] if value is None else float(value)
 
     @classmethod
     def field_names(cls):

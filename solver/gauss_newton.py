@@ -159,13 +159,13 @@ class GaussNewton:
         self.pb, self.settings, self.backend, self.timings = problem, settings, backend, timings
         rest = problem.shell.rest
         self.p0 = identity_plasticity(len(rest.faces)).ravel()
-        self._reuse, self._metric_key = reuse, (problem.shell_key, settings.damping_l2)
+        self._reuse, self._metric_key = reuse, (problem.shell_key, settings.resolved("damping_l2"))
         self.L, self.D, self.LtL, self.M = reuse.get("metric", self._metric_key, self._metric)
         self.where = where = problem.locality
         self.free = where.free_dofs
         self.D_held = self.D * np.repeat(where.held, 6) + FROZEN * self.D * ~self.free
         self._locality_key = fingerprint(where.distance, where.radii, where.held, where.frozen)
-        self.alpha, self.beta, self.spread = settings.alpha, settings.bias, 1.0
+        self.alpha, self.beta, self.spread = settings.alpha, settings.resolved("beta"), 1.0
         self._set_regularizer()
         self.eq = Equilibrium(problem.shell, backend, timings, max_iters=settings.max_newton)
         # The last solve's final equilibrium (with its factor and B): a warm start from that
@@ -178,9 +178,10 @@ class GaussNewton:
         rest = self.pb.shell.rest
         L, D = plastic_laplacian(rest, self.pb.X), bias_weights(rest)
         LtL = (L.T @ L).tocsr()
-        # LM damping metric: the smoothness norm (+ a little of the L2 norm for the modes L does
-        # not see), so damped steps stay smooth whatever the current α; uniform growth is cheap.
-        return L, D, LtL, (LtL + self.settings.damping_l2 * sp.diags(D)).tocsr()
+        # LM damping metric: the smoothness norm plus the L2 norm (Settings.damping_l2: a little
+        # in grow mode, for the modes L does not see, so uniform growth stays cheap; dominant in
+        # edit mode, so damped steps stay near where the landmarks pull).
+        return L, D, LtL, (LtL + self.settings.resolved("damping_l2") * sp.diags(D)).tocsr()
 
     def _set_regularizer(self):
         """A = αLᵀL + diag(β D_r + D_h) for the α, β and spread in use (continuation changes

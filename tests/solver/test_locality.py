@@ -51,7 +51,7 @@ def test_edit_keeps_the_far_shape_where_grow_scales_it():
 def test_edit_relaxes_the_bias_only_while_landmarks_are_not_reached():
     V, F, lm, _, fixed = sphere_pull()
     near = solve(V, F, lm, [V[lm[0]] + [0.02, 0, 0]], fixed)
-    assert (near.plastic.beta, near.plastic.spread) == (Settings().bias, 1.0)
+    assert (near.plastic.beta, near.plastic.spread) == (Settings().resolved("beta"), 1.0)
     # Far too stiff a start: the cheap region widens, then the bias weakens until it is reached.
     stiff = solve(V, F, lm, [V[lm[0]] + [0.3, 0, 0]], fixed, Settings(beta=100.0, max_iters=60))
     assert stiff.landmark_error_diag100 <= 0.1, stiff.stop_reason
