@@ -1,6 +1,9 @@
-"""Regenerate ``bench/results/SUMMARY.md`` from the per-case JSON files.
+"""Regenerate ``bench/results/SUMMARY.md`` and the README's results table from the per-case
+JSON files.
 
     python bench/summarize.py [RESULTS_DIR]
+
+The README table sits between the ``<!-- results -->`` and ``<!-- /results -->`` lines.
 """
 
 import json
@@ -8,6 +11,8 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+README = HERE.parent / "README.md"
+README_MARKS = ("<!-- results -->", "<!-- /results -->")
 
 #: DESIGN.md §11: peers measured on the shared cases (for the reference table).
 PEERS = [
@@ -295,14 +300,64 @@ def peer_markdown(results):
     return lines
 
 
-def write_summary(results_dir=None):
-    results_dir = Path(results_dir or HERE / "results")
-    results_dir.mkdir(parents=True, exist_ok=True)
-    text = summary_markdown(load_results(results_dir))
-    path = results_dir / "SUMMARY.md"
-    tmp = path.with_name("SUMMARY.md.tmp")
+def readme_markdown(results):
+    """The README's short table: one row per case, ours beside the fastest peers (lines)."""
+    lines = ["| case | mode | V | landmark error (paper) | iterations | s / it (paper) | "
+             "changed surface: ours (ARAP, Laplacian) | volume | dH p99: ours (ARAP, Laplacian) "
+             "| broken |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for d in results:
+        if d.get("status") != "ok":
+            lines.append(f"| {d['case']} | - | {_f(d.get('n_vertices'))} | **{d.get('status')}** |"
+                         + " - |" * 6)
+            continue
+        row, byname = d.get("paper_row") or {}, dict(_methods(d))
+
+        def metric(method, pick):
+            r = byname.get(method) or {}
+            return pick(r.get("metrics") or {}) if r.get("status") in (None, "ok") else None
+
+        changed = [metric(m, lambda mt: (mt.get("area_ratio") or {}).get("changed_surface"))
+                   for m in ("ours", "arap", "laplacian")]
+        dh = [metric(m, lambda mt: (mt.get("curvature_change") or {}).get("p99"))
+              for m in ("ours", "arap", "laplacian")]
+        pct = ["-" if c is None else f"{c * 100:.0f}%" for c in changed]
+        vol = (d.get("metrics") or {}).get("relative_volume_change")
+        paper = lambda key: f" ({_f(row[key])})" if row.get(key) is not None else ""  # noqa: E731
+        lines.append(
+            f"| {d['case']} | {(d.get('settings') or {}).get('mode', '-')} | {d.get('n_vertices')} | "
+            f"{_f(d['landmark_error_diag100']['max'])}{paper('landmark_error')} | "
+            f"{_f(d.get('iterations'))}{paper('iterations')} | "
+            f"{_f(d.get('seconds_per_iteration'))}{paper('seconds_per_iteration')} | "
+            f"{pct[0]} ({pct[1]}, {pct[2]}) | {'-' if vol is None else f'{vol * 100:+.0f}%'} | "
+            f"{_f(dh[0])} ({_f(dh[1])}, {_f(dh[2])}) | "
+            f"{_f(((d.get('metrics') or {}).get('flipped_or_collapsed') or {}).get('count'))} |")
+    return lines
+
+
+def _replace_between(text, marks, body):
+    start, end = text.index(marks[0]) + len(marks[0]), text.index(marks[1])
+    return text[:start] + "\n" + body + "\n" + text[end:]
+
+
+def _write(path, text):
+    tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(text, encoding="utf-8")
     tmp.replace(path)
+
+
+def write_summary(results_dir=None):
+    """Write SUMMARY.md; for the repository's own results, also the README's table."""
+    results_dir = Path(results_dir or HERE / "results")
+    readme = README if results_dir.resolve() == (HERE / "results").resolve() else None
+    results_dir.mkdir(parents=True, exist_ok=True)
+    results = load_results(results_dir)
+    path = results_dir / "SUMMARY.md"
+    _write(path, summary_markdown(results))
+    if readme is not None and Path(readme).is_file():
+        text = Path(readme).read_text(encoding="utf-8")
+        if all(mark in text for mark in README_MARKS):
+            _write(Path(readme), _replace_between(text, README_MARKS,
+                                                  "\n".join(readme_markdown(results))))
     return path
 
 

@@ -1,4 +1,4 @@
-"""The Plastic Deform demo in Blender: the paper's growing bunny (Fig. 17c), solved through the add-on.
+"""The Plastic Deform demo in Blender: the same pull on the bunny as a local edit and as growth (Fig. 17c).
 
     .venv/bin/python tools/demo.py [--out DIR] [--samples N] [--no-render]        # bpy module (make demo)
     blender -b --factory-startup --python tools/demo.py -- [--out DIR] ...        # a real Blender 4.2+
@@ -8,11 +8,12 @@ Steps, all through the add-on's own operators: import ``tools/demo/bunny.off`` (
 the ear tips and the foot anchor with bmesh, ``plastic_deform.add_landmarks()``, set the anchor
 flag on the foot's landmark, move the ear Empties to their targets (from
 ``tools/demo/bunny_grow.json``; the second ear's target is the same 1.5x growth about the anchor),
-``plastic_deform.solve('EXEC_DEFAULT')`` (prints one line per iteration). Then it saves
-``out/demo.blend`` (shape key "Plastic Deform") and renders ``out/demo.png`` with Cycles on the
-CPU: before (shape key at 0) on the left, after (key at 1, colored by the "Plastic Stretch"
-attribute: red = grown) on the right; yellow spheres are the landmark vertices, green spheres
-their targets, the blue sphere the anchor.
+``plastic_deform.solve('EXEC_DEFAULT')`` twice (each prints one line per iteration): in Grow mode
+(shape key "Plastic Deform": the whole bunny grows 1.5x) and in Edit mode (key "Plastic Edit":
+the ears stretch to the same targets, the body keeps its size). Then it saves ``out/demo.blend``
+and renders ``out/demo.png`` with Cycles on the CPU: before, edit, grow from left to right (the
+results colored by the "Plastic Stretch" attribute: red = grown); yellow spheres are the landmark
+vertices, green spheres their targets, the blue spheres the anchor.
 
 In a real Blender the solver needs scipy: point PLASTIC_DEFORM_SITE at a Python 3.11
 site-packages that has it (e.g. ``.venv/lib/python3.11/site-packages``); it is appended to
@@ -160,34 +161,35 @@ def world_points(obj, local):
     return local @ m[:3, :3].T + m[:3, 3]
 
 
-def dress(obj, before, offset, rest_world, target_world, anchor_world, solved_world, radius):
+def dress(panels, rest_world, target_world, anchor_world, radius):
+    """``panels``: [(object, label, offset Vector, shown vertices (n, 3) world, is_result)] side
+    by side; markers of the landmarks (before only), targets and anchor on each."""
     scene = bpy.context.scene
-    shade_smooth(obj)
-    shade_smooth(before)
-    obj.data.materials.append(material("After", (0.8, 0.8, 0.8), roughness=0.45, attribute="Plastic Stretch"))
-    before.data.materials.clear()
-    before.data.materials.append(material("Before", (0.32, 0.45, 0.65), roughness=0.45))
-
+    m_result = material("After", (0.8, 0.8, 0.8), roughness=0.45, attribute="Plastic Stretch")
+    m_before = material("Before", (0.32, 0.45, 0.65), roughness=0.45)
     m_land = material("Landmark", (1.0, 0.45, 0.05), emission=0.6)
     m_target = material("Target", (0.1, 0.85, 0.2), emission=0.6)
     m_anchor = material("Anchor", (0.1, 0.35, 1.0), emission=0.6)
-    for i, (p, t) in enumerate(zip(rest_world, target_world)):
-        marker(f"Before Landmark {i}", Vector(p) + offset, radius, m_land)
-        marker(f"Before Target {i}", Vector(t) + offset, radius, m_target)
-        marker(f"After Target {i}", Vector(t), radius * 1.15, m_target)
-    marker("Before Anchor", Vector(anchor_world) + offset, radius, m_anchor)
-    marker("After Anchor", Vector(anchor_world), radius, m_anchor)
+    pts = []
+    for ob, label, offset, shown, result in panels:
+        shade_smooth(ob)
+        ob.data.materials.clear()
+        ob.data.materials.append(m_result if result else m_before)
+        for i, (p, t) in enumerate(zip(rest_world, target_world)):
+            if not result:
+                marker(f"{label} Landmark {i}", Vector(p) + offset, radius, m_land)
+            marker(f"{label} Target {i}", Vector(t) + offset, radius * (1.15 if result else 1), m_target)
+        marker(f"{label} Anchor", Vector(anchor_world) + offset, radius, m_anchor)
+        pts += [shown, target_world + np.array(offset)]
 
-    # Frame both bunnies (the grown one from its solved vertices) and the targets.
-    pts = np.vstack([solved_world, world_points(before, np.array(
-        [v.co for v in before.data.vertices])), target_world, target_world + np.array(offset)])
+    # Frame every panel (the results from their solved vertices) and the targets.
+    pts = np.vstack(pts)
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     floor_z = lo[2]
     size = float((hi - lo).max())
     m_text = material("Label", (0.01, 0.01, 0.012), roughness=1.0)
-    for text, ob in (("Before", before), ("After: ears on the green targets", obj)):
-        xs = world_points(ob, np.array([v.co for v in ob.data.vertices]))[:, 0] if ob is before \
-            else solved_world[:, 0]
+    for ob, text, _offset, shown, _result in panels:
+        xs = shown[:, 0]
         curve = bpy.data.curves.new(text, 'FONT')
         curve.body = text
         curve.align_x = 'CENTER'
@@ -259,6 +261,38 @@ def setup_render(scene, samples, resolution):
     return oidn
 
 
+def solve_into(obj, mode, key_name):
+    """Solve ``obj`` in ``mode`` from its rest shape into shape key ``key_name``; its vertices."""
+    settings = obj.plastic_deform
+    settings.mode, settings.key_name, settings.warm_start = mode, key_name, False
+    select_only(obj)
+    t = time.perf_counter()
+    status = bpy.ops.plastic_deform.solve('EXEC_DEFAULT')
+    keys = obj.data.shape_keys
+    if status != {'FINISHED'} or keys is None or keys.key_blocks.get(key_name) is None:
+        raise SystemExit(f"demo: the {mode} solve failed (see the message above)")
+    key = keys.key_blocks[key_name]
+    solved = np.empty(len(key.data) * 3, np.float32)
+    key.data.foreach_get("co", solved)
+    print(f"{mode}: solved in {time.perf_counter() - t:.1f} s into shape key '{key_name}'", flush=True)
+    return solved.reshape(-1, 3).astype(np.float64)
+
+
+def copy_showing(obj, name, key_name, offset):
+    """A copy of ``obj`` with its own mesh, showing only shape key ``key_name`` (None: the rest)."""
+    scene = bpy.context.scene
+    copy = obj.copy()
+    copy.data = obj.data.copy()
+    copy.name = name
+    scene.collection.objects.link(copy)
+    for key in copy.data.shape_keys.key_blocks[1:]:
+        key.value = 1.0 if key.name == key_name else 0.0
+    if key_name is None:
+        copy.data.attributes.remove(copy.data.attributes["Plastic Stretch"])
+    copy.location = copy.location + offset
+    return copy
+
+
 def main():
     args = parse_args()
     t0 = time.perf_counter()
@@ -292,45 +326,36 @@ def main():
     mw = np.array(obj.matrix_world)
     for v, target in pulls.items():
         empties[v].location = Vector(mw[:3, :3] @ target + mw[:3, 3])
-    for name, value in spec.get("settings", {}).items():
-        setattr(obj.plastic_deform, name, value)
     if args.max_iters:
         obj.plastic_deform.max_iters = args.max_iters
-    print(f"landmarks: {sorted(pulls)} -> targets, anchor: {anchor}; settings "
-          f"{spec.get('settings', {})}", flush=True)
+    print(f"landmarks: {sorted(pulls)} -> targets, anchor: {anchor}", flush=True)
 
-    select_only(obj)
-    t_solve = time.perf_counter()
-    status = bpy.ops.plastic_deform.solve('EXEC_DEFAULT')
-    t_solve = time.perf_counter() - t_solve
-    keys = obj.data.shape_keys
-    if status != {'FINISHED'} or keys is None or keys.key_blocks.get("Plastic Deform") is None:
-        raise SystemExit("demo: the solve failed (see the message above)")
-    key = keys.key_blocks["Plastic Deform"]
-    solved = np.empty(len(key.data) * 3, np.float32)
-    key.data.foreach_get("co", solved)
-    solved = solved.reshape(-1, 3).astype(np.float64)
-    reached = {v: float(np.linalg.norm(solved[v] - t)) for v, t in pulls.items()}
-    print(f"solved in {t_solve:.1f} s; landmark distance to target (object units): "
+    # Grow first (the stretch attribute of a copy of the mesh keeps its colors), then Edit on
+    # the object itself, from the rest shape each time.
+    grown = world_points(obj, solve_into(obj, spec.get("settings", {}).get("mode", "grow"),
+                                         "Plastic Deform"))
+    width = grown[:, 0].max() - grown[:, 0].min()
+    step = Vector((1.2 * width, 0, 0))
+    grow = copy_showing(obj, "Bunny Grow", "Plastic Deform", step)
+    edited = world_points(obj, solve_into(obj, "edit", "Plastic Edit"))
+    obj.data.shape_keys.key_blocks["Plastic Deform"].value = 0.0
+    before = copy_showing(obj, "Bunny Before", None, -step)
+    rest = world_points(obj, verts)
+    target_obj = np.array(list(pulls.values()))
+    reached = {v: float(np.linalg.norm(edited[v] - world_points(obj, t[None])[0]))
+               for v, t in pulls.items()}
+    print("edit: landmark distance to target (world units): "
           + ", ".join(f"v{v} {d:.2e}" for v, d in reached.items()), flush=True)
 
-    # Before: a copy with its own mesh and shape keys, key at 0, to the left.
     rest_world = world_points(obj, np.array([verts[v] for v in pulls]))
-    target_world = world_points(obj, np.array(list(pulls.values())))
+    target_world = world_points(obj, target_obj)
     anchor_world = world_points(obj, verts[anchor][None])[0]
-    solved_world = world_points(obj, solved)
-    before = obj.copy()
-    before.data = obj.data.copy()
-    before.name = "Bunny Before"
-    scene.collection.objects.link(before)
-    before.data.shape_keys.key_blocks["Plastic Deform"].value = 0.0
-    before.data.attributes.remove(before.data.attributes["Plastic Stretch"])
-    width = solved_world[:, 0].max() - solved_world[:, 0].min()
-    offset = Vector((-1.15 * width, 0, 0))
-    before.location = before.location + offset
     bpy.context.view_layer.update()
-    dress(obj, before, offset, rest_world, target_world, anchor_world, solved_world,
-          radius=0.016 * float(np.linalg.norm(solved_world.max(0) - solved_world.min(0))))
+    dress([(before, "Before", -step, rest - np.array(step), False),
+           (obj, "Edit mode", Vector(), edited, True),
+           (grow, "Grow mode", step, grown + np.array(step), True)],
+          rest_world, target_world, anchor_world,
+          radius=0.016 * float(np.linalg.norm(grown.max(0) - grown.min(0))))
     oidn = setup_render(scene, args.samples, args.resolution)
     select_only(obj)
 

@@ -1,6 +1,7 @@
 """The paper's own cases: Fig. 17c (uniform growth from one landmark), the Botsch–Sorkine
-benchmark on its real meshes, the Fig. 8 arch, the Fig. 10 beetle and the Fig. 17l ears (Table 1
-measure: landmark error on a bounding-box diagonal of 100).
+benchmark on its real meshes, the Fig. 8 arch, the Fig. 10 beetle, the Fig. 17l ears (Table 1
+measure: landmark error on a bounding-box diagonal of 100), and Fig. 9's promise of a local edit
+on Blender's Suzanne. Each case runs on its mode with the defaults (bench/cases.py).
 
 These are the slowest solver tests (about a minute each on 2 cores); they run in `make test`.
 """
@@ -90,3 +91,22 @@ def test_fig17l_both_ears_bend_and_stretch():
     ears = np.isin(case.triangles, np.setdiff1d(np.arange(case.n_vertices), case.fixed)).any(1)
     grown = M.area_ratio_stats(case.vertices, r.vertices, case.triangles[ears])
     assert grown["mean"] >= 1.5, grown
+
+
+def test_fig9_promise_an_ear_pull_on_suzanne_keeps_the_rest_of_the_head():
+    """Edit mode, the defaults: one ear tip of Blender's Suzanne (data/meshes) pulled 0.8 up and
+    out, one anchor on the back of the head. The ear is reached, faces farther than a third of
+    the size from it keep their area, and the loose eyes stay in their sockets."""
+    case, r, area = reaches_its_landmarks("suzanne")
+    assert r.landmark_error_diag100 <= 0.1
+    far = M.far_area_ratio(case.vertices, r.vertices, case.triangles, case.landmarks, case.targets)
+    assert far["faces"] > 1000 and abs(far["median"] - 1) < 0.03, far
+    assert area["max"] > 1.5                         # the ear did grow
+    drift = M.loose_part_drift(case.vertices, r.vertices, case.triangles)
+    assert len(drift) == 2 and max(drift) < 0.5, drift
+    assert sum("follows part" in m for m in r.messages) == 2, r.messages
+    # Today's behaviour in grow mode: the whole head grows and the eyes move with it.
+    grow = run(case, mode="grow")
+    far_grow = M.far_area_ratio(case.vertices, grow.vertices, case.triangles, case.landmarks,
+                                case.targets)
+    assert far_grow["median"] > 1.3, far_grow
