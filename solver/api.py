@@ -40,9 +40,10 @@ class Settings:
         solve stops when landmarks are reached or Φ decreases by less than ``tolerance``.
     mode: ``"edit"`` (default): the least plastic change that reaches the landmarks; the bias
         toward the input is weighted by distance from the pulled landmarks (``locality.py``).
-        Only while the landmarks are not reached, its cheap region widens, then the bias is
-        relaxed tenfold down to ``beta_min``: the rest of the shape keeps its size and form. ``"grow"``: free growth (β = 0 unless set),
-        e.g. a whole part scaled up from two landmarks.
+        Only while the landmarks are not reached does its cheap region widen, then the bias
+        relax tenfold down to ``beta_min``: the rest of the shape keeps its size and form.
+        ``"grow"``: free growth (β = 0 unless set), e.g. a whole part scaled up from one
+        landmark. The mode also sets ``damping_l2`` unless given (``MODE_DEFAULTS``).
     beta: bias toward the input shape (|p − p0|²); None takes the mode's (edit 0.1, grow 0).
         0 lets the shape grow or shrink freely (uniform scaling costs nothing); higher keeps
         more of the original proportions. In ``edit`` mode this is the starting bias.
@@ -213,12 +214,11 @@ class Problem:
         solved = set(range(topology.n_components)) - set(loose)
         self.bindings = (bind(X, topology.vertex_component, loose, solved)
                          if settings.follow_loose_parts else [])
-        hosts = {b.vertices[0]: b.host for b in self.bindings}
+        hosts = {b.part: b.host for b in self.bindings}
         for c in loose:
-            verts = np.flatnonzero(topology.vertex_component == c)
-            host = hosts.get(verts[0])
-            messages.append(f"part {c} ({len(verts)} vertices) has no landmark or anchor: "
-                            + ("left in place" if host is None else f"follows part {host}"))
+            size = int((topology.vertex_component == c).sum())
+            messages.append(f"part {c} ({size} vertices) has no landmark or anchor: "
+                            + (f"follows part {hosts[c]}" if c in hosts else "left in place"))
         self.locality = locality(X, topology.faces, landmarks, targets, settings.mode,
                                  settings.falloff, protect)
         # Vertices that cannot move: their input coordinates are returned bit for bit.

@@ -133,7 +133,8 @@ def locality(X, faces, landmarks, targets, mode, falloff, protect):
     pulled = pulled_landmarks(X, landmarks, targets)
     if mode == "edit" or falloff > 0:
         d = face_distances(X, faces, X[landmarks[pulled]])
-        frozen |= d > falloff if falloff > 0 else frozen
+    if falloff > 0:
+        frozen |= d > falloff
     r0 = max(NEAR_RADIUS, np.linalg.norm(targets - X[landmarks], axis=1)[pulled].max())
     radii = (falloff / 3, falloff) if falloff > 0 else (r0, r0 + RAMP)
     omega = face_protection(faces, protect)

@@ -16,8 +16,9 @@ PATCH_NEIGHBOURS = 4    # nearest solved vertices per loose vertex that make up 
 
 @dataclass(frozen=True)
 class Binding:
-    """A loose part's vertices (q,), its patch (r,) of solved vertices and their weights (r,),
-    and the solved part that holds most of the patch."""
+    """A loose part (its component label and vertices (q,)), its patch (r,) of solved vertices
+    with their weights (r,), and the solved part that holds most of the patch."""
+    part: int
     vertices: np.ndarray
     patch: np.ndarray
     weights: np.ndarray
@@ -40,13 +41,13 @@ def bind(X, vertex_component, loose_parts, solved_parts):
         verts = np.flatnonzero(vertex_component == c)
         dist, near = tree.query(X[verts], k=k)
         near, dist = np.reshape(near, -1), np.reshape(dist, -1)
-        patch, first = np.unique(near, return_index=True)
+        patch = np.unique(near)
         # Nearer patch vertices count more: the socket, not the far side of the head.
         weight = np.zeros(len(patch))
         np.maximum.at(weight, np.searchsorted(patch, near), 1.0 / (dist + 1e-6 * dist.max() + 1e-12))
         hosts = vertex_component[solved[patch]]
         host = int(np.bincount(hosts, weights=weight).argmax())
-        bindings.append(Binding(verts, solved[patch], weight / weight.sum(), host))
+        bindings.append(Binding(int(c), verts, solved[patch], weight / weight.sum(), host))
     return bindings
 
 

@@ -115,7 +115,7 @@ def test_sel_def_parsing_robust(tmp_path):
 def test_bunny_grow(name, ears):
     c = C.get_case(name)
     _check_case(c)
-    assert c.settings == {"beta": 0.0, "thickness": 0.003}              # growth edit: thin shell
+    assert c.settings == {"mode": "grow", "thickness": 0.003}          # growth edit: thin shell
     assert c.fixed.tolist() == [3295]                              # left front foot (sole)
     assert c.landmarks.tolist() == [1271, 1207][:ears]              # left ear tip, right ear tip
     foot = c.vertices[c.fixed[0]]
@@ -149,6 +149,32 @@ def test_registry():
     assert set(C.QUICK) <= set(C.CASES)
     with pytest.raises(KeyError):
         C.get_case("nope")
+
+
+def test_cases_carry_no_solver_knobs_but_mode_and_thickness():
+    """Every case runs on a mode with the defaults; only the shell thickness may be its own.
+    Read from the builders' source so that no mesh is needed: each ``settings=`` literal."""
+    import ast
+
+    allowed = {"mode", "thickness", "thickness_start"}
+    tree = ast.parse(Path(C.__file__).read_text(encoding="utf-8"))
+    literals = [node for node in ast.walk(tree) if isinstance(node, ast.Dict)
+                and node.keys and all(isinstance(k, ast.Constant) for k in node.keys)
+                and {k.value for k in node.keys} & {"mode", "beta", "damping_l2", "alpha",
+                                                    "thickness", "thickness_start"}]
+    assert literals, "no case settings found"
+    for node in literals:
+        keys = {k.value for k in node.keys}
+        assert keys <= allowed, (node.lineno, keys - allowed)
+
+
+def test_suzanne_from_the_repository():
+    case = C.get_case("suzanne")
+    _check_case(case)
+    picks = C.suzanne_picks(case.vertices, case.triangles)
+    assert (case.n_vertices, case.n_triangles) == (2012, 3936) and len(picks["loose"]) == 2
+    assert case.landmarks.tolist() == [picks["ear"]] and case.fixed.tolist() == [picks["back"]]
+    assert case.vertices[picks["ear"], 0] == case.vertices[picks["head"], 0].max()
 
 
 def _topology(c):
