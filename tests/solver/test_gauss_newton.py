@@ -68,7 +68,7 @@ def test_explicit_jacobian_step_equals_the_implicit_one(name):
     X, F = grid(6, bump=0.3, jitter=0.2)
     lm = np.array(CASES[name]["landmarks"])
     targets = X[lm] + np.random.default_rng(3).normal(scale=0.2, size=(len(lm), 3))
-    setup = prepare(X, F, lm, targets, CASES[name]["fixed"], Settings(beta=1e-4))
+    setup = prepare(X, F, lm, targets, CASES[name]["fixed"], Settings(mode="grow", beta=1e-4))
     gn, pb = setup.gn, setup.problem
     p = (identity_plasticity(len(F)) + 0.02 * np.random.default_rng(4).standard_normal((len(F), 6))).ravel()
     eq = gn.equilibrium(p, pb.X)
@@ -108,7 +108,7 @@ def test_steps_at_large_plastic_rotations_predict_a_decrease():
     for seed in range(12):
         rng = np.random.default_rng(seed)
         targets = X[lm] + rng.normal(scale=0.3, size=(len(lm), 3))
-        setup = prepare(X, F, lm, targets, fixed, Settings(beta=0.0))
+        setup = prepare(X, F, lm, targets, fixed, Settings(mode="grow"))
         gn, pb = setup.gn, setup.problem
         p = identity_plasticity(len(F))
         p[:, 3:] = rng.normal(size=3) + 0.3 * X[F].mean(1)[:, :1] * rng.normal(size=3)

@@ -15,10 +15,11 @@ from plastic_deform.solver.worker import Child
 from solver_meshes import icosphere
 
 
-def _problem(max_iters=4, lift=1.3):
+def _problem(max_iters=4, lift=1.3, mode="edit"):
     X, F = icosphere(2)
     return dict(vertices=X, triangles=F, landmarks=np.array([0, 40]),
-                targets=np.array([X[0] * lift, X[40]]), settings=Settings(max_iters=max_iters))
+                targets=np.array([X[0] * lift, X[40]]),
+                settings=Settings(max_iters=max_iters, mode=mode))
 
 
 @pytest.fixture
@@ -68,8 +69,9 @@ def test_reuse_in_this_process_is_exact():
 @pytest.mark.parametrize("anchored", [True, False])
 def test_warm_start_from_a_kept_result_skips_the_first_equilibrium(anchored):
     """A drag re-solve starts from the previous solve's equilibrium and factor (also when the
-    part floats and its placement is a rigid motion) and ends where a solve without them does."""
-    reuse, request = Reuse(), _problem(max_iters=30, lift=1.2)
+    part floats and its placement is a rigid motion) and ends where a solve without them does.
+    In grow mode, whose answer does not depend on the path (an edit's continuation does)."""
+    reuse, request = Reuse(), _problem(max_iters=30, lift=1.2, mode="grow")
     if anchored:
         request["fixed"] = np.array([20])
     first = solve(reuse=reuse, **request)
