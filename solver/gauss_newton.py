@@ -121,6 +121,15 @@ class Step:
                     tuple(tau * j for j in self.Jz))
 
 
+def _block_diagonal(blocks):
+    """CSR matrix (3k x 3k) with the (k, 3, 3) ``blocks`` on its diagonal."""
+    k = len(blocks)
+    rows = np.repeat(np.arange(3 * k), 3)
+    cols = (3 * np.arange(k)[:, None, None] + np.zeros((1, 3, 1), np.int64)
+            + np.arange(3)[None, None, :]).ravel()
+    return sp.csr_matrix((blocks.ravel(), (rows, cols)), shape=(3 * k, 3 * k))
+
+
 def _pcg(H, b, precond, tol, max_iters, cancel):
     """Preconditioned CG for SPD H; stops at |r| <= tol |b| or max_iters (truncated Newton)."""
     x = np.zeros_like(b)
@@ -241,7 +250,7 @@ class GaussNewton:
             Jr[mine, :, col:col + group.size] = group.jacobian(state.x[pb.landmarks[mine]], motion)
             col += group.size
         Sw = np.repeat(pb.sqrt_w, 3)
-        Cq = sp.diags(Sw) @ sp.block_diag(list(blocks), format="csr") @ pb.C
+        Cq = sp.diags(Sw) @ _block_diagonal(blocks) @ pb.C
         return Cq.tocsr(), Sw[:, None] * Jr.reshape(3 * k, -1)
 
     def _preconditioner(self, mu):

@@ -119,3 +119,13 @@ def test_steps_at_large_plastic_rotations_predict_a_decrease():
         assert step.predicted_decrease() > 0, seed
         kept += gn.timings.get("uniform_rotation_kept_count", 0)
     assert kept >= 1             # the case arises here: the removed step went uphill
+
+
+def test_block_diagonal_places_each_block_on_the_diagonal():
+    from plastic_deform.solver.gauss_newton import _block_diagonal
+
+    blocks = np.random.default_rng(5).standard_normal((4, 3, 3))
+    dense = _block_diagonal(blocks).toarray()
+    for i, b in enumerate(blocks):
+        np.testing.assert_array_equal(dense[3 * i:3 * i + 3, 3 * i:3 * i + 3], b)
+    assert np.count_nonzero(dense) == blocks.size
