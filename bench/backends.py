@@ -226,7 +226,7 @@ def run_one(case, backend, iters, tmp, timeout, snap):
     env.pop("PLASTIC_DEFORM_BACKEND", None)
     from bench.cases import mesh_dir
 
-    env["PLASTIC_DEFORM_MESHES"] = os.fspath(mesh_dir())  # the snapshot has no ../shared
+    env["PLASTIC_DEFORM_MESHES"] = os.fspath(mesh_dir())  # the snapshot copies code, not data/
     t0 = time.perf_counter()
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=snap,

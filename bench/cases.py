@@ -7,8 +7,8 @@
     case.ground_truth (n, 3) or None, case.paper_row dict or None
 
 Every case is deterministic (no randomness; vertex picks are made by geometry rules, see each
-builder). Shared meshes are read from ``$PLASTIC_DEFORM_MESHES`` or, by default, from
-``<repository root>/../shared/data/meshes`` (the same convention as ``tests/conftest.py``).
+builder). Meshes are read from ``$PLASTIC_DEFORM_MESHES`` or, by default, from the repository's
+``data/meshes`` (sources and licences in its ``SOURCES.md``).
 
 Landmark counting: the paper's Table 1 counts anchored vertices as landmarks too (cylinder 482 =
 241 fixed + 241 handle vertices of the Botsch–Sorkine selection). Here anchors are ``fixed`` (hard
@@ -22,6 +22,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+REPO_MESHES = Path(__file__).resolve().parents[1] / "data" / "meshes"
 
 __all__ = ["Case", "CASES", "QUICK", "get_case", "mesh_dir", "read_sel", "read_def", "load_mesh",
            "PAPER_TABLE1", "icosphere", "grid_plate", "open_tube"]
@@ -76,11 +78,9 @@ PAPER_TABLE1 = {
 # -------------------------------------------------------------------------------------------
 
 def mesh_dir():
-    """Folder of the shared meshes: ``$PLASTIC_DEFORM_MESHES`` or ``<repo>/../shared/data/meshes``."""
+    """Folder of the meshes: ``$PLASTIC_DEFORM_MESHES`` or the repository's ``data/meshes``."""
     env = os.environ.get("PLASTIC_DEFORM_MESHES")
-    if env:
-        return Path(env)
-    return Path(__file__).resolve().parents[1].parent / "shared" / "data" / "meshes"
+    return Path(env) if env else REPO_MESHES
 
 
 def _read_off_fallback(path):
@@ -127,7 +127,7 @@ def _load_mesh_cached(path):
 
 
 def load_mesh(relpath):
-    """``(vertices (n,3) float64, triangles (m,3) int64)`` of a shared mesh (fresh copies)."""
+    """``(vertices (n,3) float64, triangles (m,3) int64)`` of a mesh under :func:`mesh_dir` (fresh copies)."""
     v, t = _load_mesh_cached(str(mesh_dir() / relpath))
     return v.copy(), t.copy()
 
@@ -538,7 +538,7 @@ def _gingerman():
 
 
 def decimated(path, faces):
-    """Mesh ``path`` (under the shared meshes folder) decimated by ``igl.decimate`` to ``faces``
+    """Mesh ``path`` (under :func:`mesh_dir`) decimated by ``igl.decimate`` to ``faces``
     triangles (edge collapses, deterministic), unreferenced vertices dropped."""
     import igl
 
@@ -644,7 +644,6 @@ def _armadillo(name="armadillo", faces=None):
     )
 
 
-REPO_MESHES = Path(__file__).resolve().parents[1] / "data" / "meshes"
 
 
 def suzanne_picks(V, F):

@@ -1,25 +1,27 @@
-"""Shared test fixtures.
+"""Shared test fixtures, and a guard that keeps the test suite inside the repository.
 
-The shared data folder (``shared/data/meshes``) is not part of the repository: on this machine and
-in CI it sits *beside* the repository checkout (``<repo root>/../shared``), wherever the checkout
-is. The repository root is the directory holding ``blender_manifest.toml`` or ``Makefile``.
+The meshes the tests read live in ``data/meshes`` (with their sources in ``SOURCES.md``). A test
+that opens a file in a folder *beside* the repository (``<repo>/../anything``) fails: a user's
+clone has nothing beside it.
 """
 
-from pathlib import Path
+import sys
 
 import pytest
 
-
-def _repo_root():
-    here = Path(__file__).resolve().parent
-    for d in (here, *here.parents):
-        if (d / "blender_manifest.toml").is_file() or (d / "Makefile").is_file():
-            return d
-    return here.parent
+from repo_paths import MESHES, REPO_ROOT, audit, reads_outside
 
 
-REPO_ROOT = _repo_root()
-SHARED_MESHES = REPO_ROOT.parent / "shared" / "data" / "meshes"
+sys.addaudithook(audit)
+
+
+@pytest.fixture(autouse=True)
+def _stays_in_repo():
+    """Fail the test that read a file outside the repository."""
+    reads_outside.clear()
+    yield
+    found, reads_outside[:] = list(reads_outside), []
+    assert not found, f"test read files outside the repository {REPO_ROOT}: {found[:3]}"
 
 
 @pytest.fixture(scope="session")
@@ -28,8 +30,6 @@ def repo_root():
 
 
 @pytest.fixture(scope="session")
-def shared_meshes():
-    """``<repo root>/../shared/data/meshes`` (skips the test when it is absent)."""
-    if not (SHARED_MESHES / "SOURCES.md").is_file():
-        pytest.skip(f"shared test meshes not found at {SHARED_MESHES} (expected beside the repository)")
-    return SHARED_MESHES
+def meshes():
+    """``<repo>/data/meshes``: the public meshes of the tests and the benchmark."""
+    return MESHES

@@ -12,9 +12,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))   # repository root
 from bench import cases as C  # noqa: E402
 from bench import metrics as M  # noqa: E402
 
-needs_meshes = pytest.mark.skipif(not (C.mesh_dir() / "SOURCES.md").is_file(),
-                                  reason=f"shared meshes not found at {C.mesh_dir()}")
-
 
 def _check_case(case):
     n = len(case.vertices)
@@ -73,7 +70,6 @@ def test_tube_setup():
     assert b.sum() == 64 and np.all(b[c.fixed])
 
 
-@needs_meshes
 @pytest.mark.parametrize("name,counts", [
     ("cylinder", (4802, 9600, 241, 241)), ("cactus", (5261, 10518, 418, 446)),
     ("bar", (6084, 12106, 580, 382)), ("plane", (40401, 80000, 1608, 1809))])
@@ -110,7 +106,6 @@ def test_sel_def_parsing_robust(tmp_path):
         C.read_def(d)
 
 
-@needs_meshes
 @pytest.mark.parametrize("name,ears", [("bunny_grow", 1), ("bunny_grow2", 2)])
 def test_bunny_grow(name, ears):
     c = C.get_case(name)
@@ -128,7 +123,6 @@ def test_bunny_grow(name, ears):
     assert M.relative_volume_change(V, c.ground_truth, c.triangles) == pytest.approx(1.5 ** 3 - 1)
 
 
-@needs_meshes
 def test_bunny_ears():
     c = C.get_case("bunny_ears")
     _check_case(c)
@@ -203,7 +197,6 @@ def test_checkerboard_setup():
     assert np.allclose(c.targets[:, 2], 0.0)
 
 
-@needs_meshes
 def test_gingerman_setup():
     c = C.get_case("gingerman")
     _check_case(c)
@@ -223,7 +216,6 @@ def test_gingerman_setup():
     assert np.allclose(c.targets[3], V[lh])
 
 
-@needs_meshes
 def test_beetle_setup():
     c = C.get_case("beetle")
     _check_case(c)
@@ -239,7 +231,6 @@ def test_beetle_setup():
     assert np.all(V[c.fixed, 2] < lo[2] + 0.6 * np.ptp(V[:, 2]))    # nothing fixed at the front
 
 
-@needs_meshes
 def test_armadillo_setup():
     c = C.get_case("armadillo")
     _check_case(c)
@@ -251,7 +242,6 @@ def test_armadillo_setup():
     assert np.allclose(c.targets - V[c.landmarks], [0, 0.2 * np.ptp(V[:, 1]), 0])
 
 
-@needs_meshes
 def test_armadillo25k_setup():
     c = C.get_case("armadillo25k")
     _check_case(c)

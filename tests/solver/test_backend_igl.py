@@ -13,6 +13,7 @@ from plastic_deform.solver.backend import (BACKEND_ENV, PythonBackend, SingularM
 from plastic_deform.solver.errors import MeshError
 from plastic_deform.solver.mesh import Topology, read_mesh, triangulate
 
+from repo_paths import MESHES
 from solver_meshes import flat_grid
 
 REASON = igl_import_error()
@@ -77,12 +78,9 @@ def generated():
     yield "uint32", V, F.astype(np.uint32)
 
 
-def _shared_mesh_paths():
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parents[3] / "shared" / "data" / "meshes"
-    paths = sorted(p for p in root.rglob("*") if p.suffix.lower() in (".off", ".obj"))
-    # armadillo (4 MB OBJ) is read in ~2 s; every other shared mesh is small enough.
+def _repo_mesh_paths():
+    paths = sorted(p for p in MESHES.rglob("*") if p.suffix.lower() in (".off", ".obj"))
+    # armadillo (4 MB OBJ) is read in ~2 s; every other mesh is small enough.
     return [p for p in paths if p.stat().st_size < 3_500_000]
 
 
@@ -91,8 +89,8 @@ def test_topology_matches_numpy_generated(name, V, F):
     assert_same_topology(igl_backend().topology(F, len(V)), Topology(F, len(V)))
 
 
-@pytest.mark.parametrize("path", _shared_mesh_paths(), ids=lambda p: p.name)
-def test_topology_matches_numpy_shared_meshes(path):
+@pytest.mark.parametrize("path", _repo_mesh_paths(), ids=lambda p: p.name)
+def test_topology_matches_numpy_repo_meshes(path):
     V, polys = read_mesh(path)
     F, _ = triangulate(polys)
     try:

@@ -223,8 +223,8 @@ def test_unknown_keys_warn(case, fake):
     assert "warning: " in err and "'comment'" in err and "'name'" in err
 
 
-def test_off_input_and_output(case, fake, shared_meshes):
-    bunny = shared_meshes / "libigl_tutorial_data/bunny.off"
+def test_off_input_and_output(case, fake, meshes):
+    bunny = meshes / "libigl_tutorial_data/bunny.off"
     write_json(case, {"landmarks": [{"vertex": 10, "target": [0, 0, 0]}], "fixed": [0]})
     out = case["dir"] / "out.off"
     code, err = run(["solve", bunny, case["lm"], "-o", out, "-q"])

@@ -59,7 +59,7 @@ def assert_topology_invariants(topo):
 # ---------------------------------------------------------------------------------------------
 # real meshes
 
-REAL = {  # file: (V, F, boundary edges); counts from shared/data/meshes/SOURCES.md
+REAL = {  # file: (V, F, boundary edges); counts from data/meshes/SOURCES.md
     "botsch_sorkine_2008/bar.off": (6084, 12106, 60),
     "botsch_sorkine_2008/cactus.off": (5261, 10518, 0),
     "botsch_sorkine_2008/cylinder.off": (4802, 9600, 0),
@@ -82,9 +82,9 @@ def _first_vertex_line(path):
 
 
 @pytest.mark.parametrize("name", sorted(REAL))
-def test_real_meshes_read(shared_meshes, name):
+def test_real_meshes_read(meshes, name):
     n_v, n_f, n_bnd = REAL[name]
-    path = shared_meshes / name
+    path = meshes / name
     v, polys = read_mesh(path)
     assert v.shape == (n_v, 3) and v.dtype == np.float64
     assert len(polys) == n_f and all(len(p) == 3 for p in polys)
@@ -102,8 +102,8 @@ def test_real_meshes_read(shared_meshes, name):
     check_geometry(v, tris)
 
 
-def test_beetle_obj_nonmanifold_edges(shared_meshes):
-    v, polys = read_mesh(shared_meshes / "common_3d_test_models/beetle.obj")
+def test_beetle_obj_nonmanifold_edges(meshes):
+    v, polys = read_mesh(meshes / "common_3d_test_models/beetle.obj")
     tris, _ = triangulate(polys)
     with pytest.raises(MeshError, match="47 non-manifold edges") as info:
         Topology(tris, len(v))
@@ -223,8 +223,8 @@ def test_obj_round_trip_exact(tmp_path):
     assert not list(tmp_path.glob("*.tmp*"))  # no temp file left behind
 
 
-def test_off_to_obj_round_trip(shared_meshes, tmp_path):
-    v, polys = read_mesh(shared_meshes / "libigl_tutorial_data/bunny.off")
+def test_off_to_obj_round_trip(meshes, tmp_path):
+    v, polys = read_mesh(meshes / "libigl_tutorial_data/bunny.off")
     write_obj(tmp_path / "b.obj", v, polys)
     v2, polys2 = read_mesh(tmp_path / "b.obj")
     np.testing.assert_array_equal(v2, v)
