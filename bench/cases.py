@@ -12,7 +12,7 @@ builder). Meshes are read from ``$PLASTIC_DEFORM_MESHES`` or, by default, from t
 
 Landmark counting: the paper's Table 1 counts anchored vertices as landmarks too (cylinder 482 =
 241 fixed + 241 handle vertices of the Botsch–Sorkine selection). Here anchors are ``fixed`` (hard
-constraints, DESIGN §6) and ``landmarks`` are only the moved vertices, so ``n_landmarks`` is
+constraints, docs/design.md §6) and ``landmarks`` are only the moved vertices, so ``n_landmarks`` is
 smaller than the paper's ``#land``; ``paper_row`` keeps the paper's numbers verbatim.
 """
 
@@ -435,7 +435,7 @@ def _sphere():
         description=("icosphere s=3 r=1 (642 V / 1280 F); 6 landmarks = the axis vertices "
                      "(±1,0,0),(0,±1,0),(0,0,±1); targets: x ones to (±1.5,0,0) (ellipsoid "
                      "1.5:1:1), the 4 others held in place; no fixed vertices (exercises the "
-                     "rigid-mode handling, DESIGN §6)."),
+                     "rigid-mode handling, docs/design.md §6)."),
     )
 
 

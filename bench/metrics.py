@@ -162,7 +162,7 @@ def mean_curvature(vertices, triangles, length_scale=None, area="voronoi", signe
 
 
 def curvature_change(rest, deformed, triangles, area="voronoi"):
-    """Per-vertex change of discrete mean curvature (DESIGN §11 "dH"), (q,) float over the q
+    """Per-vertex change of discrete mean curvature (docs/design.md §11 "dH"), (q,) float over the q
     INTERIOR vertices (not on a boundary edge, with positive area in both meshes).
 
     Both meshes are scaled by the REST mesh's bounding-box diagonal (so a rest mesh with unit
@@ -368,7 +368,7 @@ def relative_volume_change(rest, deformed, triangles):
 
 def rms_to_ground_truth_percent_diag(vertices, ground_truth, rest_vertices):
     """``100 * sqrt(mean_i |x_i - g_i|^2) / diag(rest_vertices)``: RMS vertex distance to the
-    exact answer in percent of the REST bounding-box diagonal (DESIGN §11, §12)."""
+    exact answer in percent of the REST bounding-box diagonal (docs/design.md §11, §12)."""
     d2 = np.sum((np.asarray(vertices, float) - np.asarray(ground_truth, float)) ** 2, axis=1)
     return float(100.0 * np.sqrt(d2.mean()) / bbox_diagonal(rest_vertices))
 

@@ -1,6 +1,6 @@
 """Command line: ``python -m plastic_deform.solver solve MESH LANDMARKS.json -o OUT.obj``.
 
-Contract (DESIGN.md §10)::
+Contract (docs/design.md §10)::
 
     python -m plastic_deform.solver solve MESH LANDMARKS.json -o OUT.obj [--report REPORT.json]
         [--mode edit|grow] [--falloff R] [--backend auto|python|igl] [--alpha A] [--beta B]

@@ -1,4 +1,4 @@
-"""Static equilibrium x̃(p) = argmin_x E_e(x; p) with anchors held fixed (paper Eq. 16; DESIGN §6).
+"""Static equilibrium x̃(p) = argmin_x E_e(x; p) with anchors held fixed (paper Eq. 16; docs/design.md §6).
 
 Newton with an Armijo backtracking line search on the reduced DoFs. Anchors are eliminated, not
 penalized. Where the anchors of a connected component leave rigid motions free (none, one, or
@@ -177,7 +177,7 @@ class Equilibrium:
             self.timings.count("factorization")
 
     def valid(self, x_new, x_old):
-        """Reject steps that collapse or flip a triangle (DESIGN §6)."""
+        """Reject steps that collapse or flip a triangle (docs/design.md §6)."""
         faces = self.shell.faces
         N_new, N_old = face_normals(x_new, faces), face_normals(x_old, faces)
         area_ratio = np.linalg.norm(N_new, axis=1) / np.linalg.norm(N_old, axis=1)

@@ -1,7 +1,7 @@
 """Discrete fundamental forms of the current mesh and their derivatives (paper Sec. 3.2.1).
 
 Triangle ``t = (x0, x1, x2)`` with flap vertices ``o_e`` across the edge opposite ``x_e``.
-Its 18-coordinate stencil is ``[x0, x1, x2, o0, o1, o2]`` (DESIGN §2).
+Its 18-coordinate stencil is ``[x0, x1, x2, o0, o1, o2]`` (docs/design.md §2).
 
 First form (Eq. 11) as the 3-vector ``alpha = (e1·e1, e1·e2, e2·e2)``, ``e1 = x1 - x0``,
 ``e2 = x2 - x0``. Second form (Eq. 12) through the three mid-edge scalars

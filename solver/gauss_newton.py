@@ -1,4 +1,4 @@
-"""Outer problem: smooth plasticity that brings landmarks to their targets (paper Sec. 4.2; DESIGN §8).
+"""Outer problem: smooth plasticity that brings landmarks to their targets (paper Sec. 4.2; docs/design.md §8).
 
     Φ(p, ρ) = |r|²,  r = [ √w_ℓ (x_ℓ(p, ρ) − d_ℓ) ;  √α L p ;  √(β D_r + D_h) (p − p0) ]
 
@@ -268,7 +268,7 @@ class GaussNewton:
 
     def _without_uniform_rotation(self, z, n_p):
         """z with the equal rotation of all faces of each part (area-weighted mean δθ) taken
-        out. Rotating every face of a part by one rotation leaves its shape unchanged (DESIGN §3):
+        out. Rotating every face of a part by one rotation leaves its shape unchanged (docs/design.md §3):
         the part's orientation belongs to its anchors or rigid DoFs, and truncated CG can leave a
         component there that nothing penalizes when β = 0. That gauge is δθ_t = J_l(θ_t)⁻¹ ω;
         a uniform δθ matches it at θ = 0 only, but it is the one the smoothness metric leaves

@@ -1,10 +1,10 @@
-"""Plastic Laplacian (paper Sec. 4.3, Eqs. 19–20; DESIGN §7) and the bias metric.
+"""Plastic Laplacian (paper Sec. 4.3, Eqs. 19–20; docs/design.md §7) and the bias metric.
 
     (L θ)_t = Σ_u w_tu (θ_t − θ_u)                       world-frame rotations (Eq. 20)
     (L U)_t = Σ_u w_tu (U_t − Q_ut U_u Q_utᵀ)            Q_ut = B_tᵀ R_{u→t} B_u   (Eq. 19)
 
 ``R_{u→t}`` unfolds face u about the shared edge into t's plane, so ``Q_ut`` is the 2x2 rotation
-between the two orthonormal frames. Resolution independence (DESIGN §12): ``w_tu = |e| / d_tu``
+between the two orthonormal frames. Resolution independence (docs/design.md §12): ``w_tu = |e| / d_tu``
 (edge length over centroid distance, the finite-volume weight), and the residual row of face t is
 ``(1/√A_t) Σ_u ...`` so that ``|L p|² ≈ ∫ |Δp|² dA``. Symmetric 2x2 entries are measured in the
 Frobenius norm (weights 1, √2, 1), which makes ``|L p|`` independent of each face's frame choice.

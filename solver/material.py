@@ -1,4 +1,4 @@
-"""St.Venant–Kirchhoff thin-shell material (paper Eqs. 6–8, 13; DESIGN §4), per face.
+"""St.Venant–Kirchhoff thin-shell material (paper Eqs. 6–8, 13; docs/design.md §4), per face.
 
     W = √det ā · [ h/8 Ψ(ā⁻¹(ã − ā)) + h³/24 Ψ(ā⁻¹(b̃ − b̄)) ],   Ψ(M) = c1/2 tr(M)² + c2 tr(M²)
 

@@ -2,7 +2,7 @@
 
 - :func:`read_mesh` / :func:`write_obj` / :func:`write_off`: OBJ and OFF files, vertex order kept.
 - :func:`triangulate`: fan triangulation of polygons (quads, n-gons), order preserving.
-- :class:`Topology`: per-triangle neighbors in the conventions of DESIGN.md §2 (edge ``e`` of a
+- :class:`Topology`: per-triangle neighbors in the conventions of docs/design.md §2 (edge ``e`` of a
   triangle is the edge *opposite* its local vertex ``e``), boundary, components; raises
   :class:`MeshError` for non-manifold edges, inconsistent orientation, repeated vertices.
 - :func:`check_geometry`: non-finite coordinates, degenerate triangles.
@@ -330,7 +330,7 @@ class Topology:
     and unreferenced vertices are allowed.
 
     Attributes (int64 arrays unless noted; "edge e" of triangle t is the edge opposite its local
-    vertex e, i.e. ``(faces[t, (e+1)%3], faces[t, (e+2)%3])``, DESIGN.md §2):
+    vertex e, i.e. ``(faces[t, (e+1)%3], faces[t, (e+2)%3])``, docs/design.md §2):
 
     - ``faces`` (m, 3), ``n_vertices``, ``n_faces``
     - ``neighbors`` (m, 3): triangle across edge e, -1 on a boundary edge

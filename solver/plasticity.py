@@ -1,4 +1,4 @@
-"""Plastic fundamental forms from per-face plastic DoFs (paper Sec. 3.1.1, 3.2.2; DESIGN §3).
+"""Plastic fundamental forms from per-face plastic DoFs (paper Sec. 3.1.1, 3.2.2; docs/design.md §3).
 
 Per face t: ``p_t = (s_t, θ_t)``. ``U_t = [[s0, s1], [s1, s2]]`` is a pure stretch in the face's
 orthonormal frame ``B_t``; in canonical coordinates it acts as ``S = M⁻¹ U M`` (``M = Bᵀ D``).

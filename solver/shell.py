@@ -1,6 +1,6 @@
 """Shell energy E_e(x; p) = Σ_t W_t and its derivatives, assembled into fixed sparse patterns.
 
-Chain rule through the fundamental-form entries (DESIGN §5):
+Chain rule through the fundamental-form entries (docs/design.md §5):
 
     ∂W/∂x = J_αᵀ g_α + Σ_e J_IIᵀ g_II
     K_t   = J_αᵀ H_α J_α + J_IIᵀ H_II J_II + Σ g_α ∇²α + Σ g_II ∇²II        (18 x 18)
@@ -8,7 +8,7 @@ Chain rule through the fundamental-form entries (DESIGN §5):
 
 Unknowns live in a reduced DoF space (:class:`Dofs`): fixed coordinates are eliminated, and a few
 gauge vertices may use a rotated frame so that pinning one or two of their coordinates removes
-exactly the rigid modes the anchors leave free (DESIGN §6).
+exactly the rigid modes the anchors leave free (docs/design.md §6).
 """
 
 import numpy as np

@@ -1,4 +1,4 @@
-"""Every derivative of DESIGN §5 against central finite differences, on random meshes with
+"""Every derivative of docs/design.md §5 against central finite differences, on random meshes with
 boundary and random non-zero plasticity."""
 
 import numpy as np

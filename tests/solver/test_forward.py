@@ -1,4 +1,4 @@
-"""Exact-answer checks of the forward model: plastic forms -> elastic equilibrium (DESIGN §3-6)."""
+"""Exact-answer checks of the forward model: plastic forms -> elastic equilibrium (docs/design.md §3-6)."""
 
 import numpy as np
 import pytest

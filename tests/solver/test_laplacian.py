@@ -1,4 +1,4 @@
-"""Plastic Laplacian checks of DESIGN §7."""
+"""Plastic Laplacian checks of docs/design.md §7."""
 
 import numpy as np
 

@@ -31,7 +31,7 @@ def run(case, **changes):
 def test_fig17c_one_landmark_grows_the_bunny_uniformly():
     case = C.get_case("bunny_grow")
     assert len(case.landmarks) == 1 and len(case.fixed) == 1 and case.settings["mode"] == "grow"
-    # Uniform growth keeps curvatures in this model (DESIGN §3), so the equilibrium is the scaled
+    # Uniform growth keeps curvatures in this model (docs/design.md §3), so the equilibrium is the scaled
     # shape only as h -> 0: growth edits want a thinner shell than the default 0.01 (which gives
     # 1.6%), and the case asks for 0.003. The solve starts at thickness_start = 0.01 and thins.
     assert case.settings["thickness"] == 0.003
