@@ -302,13 +302,13 @@ def peer_markdown(results):
 
 def readme_markdown(results):
     """The README's short table: one row per case, ours beside the fastest peers (lines)."""
-    lines = ["| case | mode | V | landmark error (paper) | iterations | s / it (paper) | "
-             "changed surface: ours (ARAP, Laplacian) | volume | dH p99: ours (ARAP, Laplacian) "
-             "| broken |", "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| case | mode | V | landmark error (paper) | s / it (paper) | "
+             "changed surface: ours (ARAP, Lapl.) | volume | dH p99: ours (ARAP, Lapl.) "
+             "| broken |", "|---|---|---|---|---|---|---|---|---|"]
     for d in results:
         if d.get("status") != "ok":
             lines.append(f"| {d['case']} | - | {_f(d.get('n_vertices'))} | **{d.get('status')}** |"
-                         + " - |" * 6)
+                         + " - |" * 5)
             continue
         row, byname = d.get("paper_row") or {}, dict(_methods(d))
 
@@ -326,7 +326,6 @@ def readme_markdown(results):
         lines.append(
             f"| {d['case']} | {(d.get('settings') or {}).get('mode', '-')} | {d.get('n_vertices')} | "
             f"{_f(d['landmark_error_diag100']['max'])}{paper('landmark_error')} | "
-            f"{_f(d.get('iterations'))}{paper('iterations')} | "
             f"{_f(d.get('seconds_per_iteration'))}{paper('seconds_per_iteration')} | "
             f"{pct[0]} ({pct[1]}, {pct[2]}) | {'-' if vol is None else f'{vol * 100:+.0f}%'} | "
             f"{_f(dh[0])} ({_f(dh[1])}, {_f(dh[2])}) | "
