@@ -1,21 +1,23 @@
-"""Blender side of Plastic Deform: data translation (``data``), background jobs (``jobs``),
-operators (``ops``, baking: ``bake``, what their modal runs share: ``common``) and the pipeline
-API (``api``). The UI lives in ``ui/`` and only draws."""
+"""Blender side of Plastic Deform: data translation (``data``), stored settings (``props``,
+``prefs``), background jobs (``jobs``), Live (``live``), operators (``ops``, baking: ``bake``,
+what their modal runs share: ``common``), the pipeline API (``api``), the runtime state of each
+object (``state``) and the application handlers (``handlers``). The UI lives in ``ui/`` and only
+draws."""
 
-from . import bake, jobs, live, ops, props
+from . import bake, handlers, ops, prefs, props
 
 
 def register():
+    prefs.register()
     props.register()
     ops.register()
-    jobs.register()
-    live.register()
     bake.register()
+    handlers.register()
 
 
 def unregister():
+    handlers.unregister()
     bake.unregister()
-    live.unregister()
-    jobs.unregister()
     ops.unregister()
     props.unregister()
+    prefs.unregister()

@@ -20,17 +20,16 @@ from bpy.props import BoolProperty, IntProperty, StringProperty
 
 from . import data, jobs
 from .common import cancel_modal, leave_edit_mode, modal_tick, report_end, run_modal
+from .state import session
 
 BAKED = "plastic_deform_bake"  # Key datablock ID property: names of the keys of the last bake
 _STATE_PROPS = (data.STATE, data.STATE_TRIS, *data.STATE_CONTINUATION, data.STATE_KEY,
                 data.STATE_SHAPE)
 
-_bakes = {}  # object session_uid -> running Bake
-
 
 def running(obj):
-    """The Bake Animation in progress on ``obj``, if any (the panel draws its progress)."""
-    return _bakes.get(obj.session_uid) if obj is not None else None
+    """The Bake Animation in progress on ``obj``, if any."""
+    return session.of(obj).bake
 
 
 def result_key(obj):
@@ -52,10 +51,6 @@ def _coords32(key):
     return co
 
 
-def _object(uid):
-    return next((o for o in bpy.data.objects if o.session_uid == uid and o.type == 'MESH'), None)
-
-
 def _fcurves(id_block):
     """F-curves of ``id_block``'s action: ``action.fcurves`` before Blender 5.0, the slot's
     channelbag from 5.0 on (the legacy list is gone there)."""
@@ -72,22 +67,12 @@ def _fcurves(id_block):
 
 
 class _Snapshot:
-    """What the per-frame solves overwrite: the result key, the plastic state on the mesh and
-    the stretch colors (and which key was active)."""
+    """What the per-frame solves overwrite: the result key (``data.KeySnapshot``), the plastic
+    state on the mesh and the stretch colors."""
 
     def __init__(self, obj):
         mesh = obj.data
-        keys = mesh.shape_keys
-        self.had_keys = keys is not None
-        self.active = obj.active_shape_key_index
-        name = obj.plastic_deform.key_name or "Plastic Deform"
-        key = keys.key_blocks.get(name) if keys else None
-        if key is not None and key == keys.reference_key:
-            key = None  # write_key adds a key next to the Basis then
-        self.key_name = key.name if key is not None else None  # None: the solves add it
-        if key is not None:
-            self.coords, self.value = _coords32(key), key.value
-            self.relative = key.relative_key.name
+        self.keys = data.KeySnapshot(obj, obj.plastic_deform.key_name or "Plastic Deform")
         self.props = {p: (np.array(mesh[p]) if p == data.STATE else mesh[p])
                       for p in _STATE_PROPS if p in mesh}
         attr = mesh.attributes.get(data.STRETCH)
@@ -96,22 +81,16 @@ class _Snapshot:
             self.stretch = np.empty(len(attr.data) * 4, np.float32)
             attr.data.foreach_get("color", self.stretch)
 
+    @property
+    def key_name(self):
+        return self.keys.key_name
+
     def restore(self, obj, written, value=None):
         """Put everything back; ``written``: the key name the solves wrote (None if none did);
         ``value``: the result key's value instead of its old one."""
         mesh = obj.data
-        keys = mesh.shape_keys
-        if keys is not None and self.key_name is not None:
-            key = keys.key_blocks.get(self.key_name)
-            if key is not None:
-                key.data.foreach_set("co", self.coords)
-                key.value = self.value if value is None else value
-                key.relative_key = keys.key_blocks.get(self.relative, keys.reference_key)
-        elif keys is not None and written and keys.key_blocks.get(written) is not None:
-            obj.shape_key_remove(keys.key_blocks[written])
-            keys = mesh.shape_keys
-            if not self.had_keys and len(keys.key_blocks) == 1:
-                obj.shape_key_clear()  # only the Basis the solves added is left
+        if not self.keys.existing:
+            self.keys.key_name = written
         for p in _STATE_PROPS:
             mesh.pop(p, None)
         for p, v in self.props.items():
@@ -124,9 +103,7 @@ class _Snapshot:
             if attr is None:
                 attr = mesh.attributes.new(data.STRETCH, 'FLOAT_COLOR', 'FACE')
             attr.data.foreach_set("color", self.stretch)
-        if mesh.shape_keys is not None:
-            obj.active_shape_key_index = min(self.active, len(mesh.shape_keys.key_blocks) - 1)
-        mesh.update()
+        self.keys.restore(obj, value)
 
 
 class _Warm:
@@ -173,7 +150,7 @@ class Bake:
                       if k.name in old and not k.mute]
         for name in self.muted:
             keys.key_blocks[name].mute = True
-        _bakes[self.uid] = self
+        session.record(self.uid).bake = self
         if self.live:
             obj.plastic_deform.live = False  # its handler would re-solve every frame set here
         self._next(obj)
@@ -194,6 +171,10 @@ class Bake:
 
     def _scene(self):
         return bpy.data.scenes.get(self.scene)
+
+    def _object(self):
+        obj = data.object_of(self.uid, self.name)
+        return obj if obj is not None and obj.type == 'MESH' else None
 
     def _next(self, obj):
         scene = self._scene()
@@ -223,7 +204,7 @@ class Bake:
         self.shapes.append(np.asarray(job.result.vertices, np.float32).ravel())
         self.steps.append(jobs.steps(job.result))
         self.index += 1
-        obj = _object(self.uid)
+        obj = self._object()
         if obj is None:
             return self._end("failed", 'ERROR', f"'{self.name}' was deleted; nothing was baked.")
         if self.index < len(self.frames):
@@ -287,8 +268,8 @@ class Bake:
         """Put back what the solves changed, the frame and (unless finished) Live and the
         previous bake."""
         self.state, self.level, self.message = state, level, message
-        _bakes.pop(self.uid, None)
-        obj = _object(self.uid)
+        session.record(self.uid).bake = None
+        obj = self._object()
         if obj is not None and not obj.data.is_editmode:
             self.snapshot.restore(obj, self.written, 0.0 if state == "finished" else None)
             if state != "finished":
@@ -302,7 +283,7 @@ class Bake:
         scene = self._scene()
         if scene is not None:
             scene.frame_set(self.frame[0], subframe=self.frame[1])
-        jobs.last[self.uid] = (level, message)
+        session.tell(self.uid, level, message)
         return True
 
 
@@ -408,14 +389,10 @@ class PLASTIC_DEFORM_OT_bake_animation(bpy.types.Operator):
         cancel_modal(self, context, self.bake, self.bake.progress)
 
 
-def _stop_all():
-    for bake in list(_bakes.values()):
+def stop_all():
+    """Stop every bake, putting its object back while it still exists (file load, unregister)."""
+    for bake in session.each("bake"):
         bake.stop()
-
-
-@bpy.app.handlers.persistent
-def _on_load_pre(*_args):
-    _stop_all()  # put the object back while it still exists
 
 
 CLASSES = (PLASTIC_DEFORM_OT_bake_shape_key, PLASTIC_DEFORM_OT_bake_animation)
@@ -424,12 +401,8 @@ CLASSES = (PLASTIC_DEFORM_OT_bake_shape_key, PLASTIC_DEFORM_OT_bake_animation)
 def register():
     for cls in CLASSES:
         bpy.utils.register_class(cls)
-    bpy.app.handlers.load_pre.append(_on_load_pre)
 
 
 def unregister():
-    if _on_load_pre in bpy.app.handlers.load_pre:
-        bpy.app.handlers.load_pre.remove(_on_load_pre)
-    _stop_all()
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)

@@ -1,6 +1,7 @@
-"""What the Solve and Bake Animation operators share: leaving Edit Mode before they read the
-mesh, and the modal loop that pumps a running task (a ``jobs.Job`` or a ``bake.Bake``: both
-have ``pump()``, ``stop()``, ``state``, ``level`` and ``message``) from a window timer."""
+"""What the Solve and Bake Animation operators and Live share: leaving Edit Mode before they
+read the mesh, the modal loop that pumps a running task (a ``jobs.Job`` or a ``bake.Bake``: both
+have ``pump()``, ``stop()``, ``state``, ``level`` and ``message``) from a window timer, and
+redrawing the 3D Viewports that show the progress."""
 
 import bpy
 
@@ -31,9 +32,7 @@ def modal_tick(op, context, event, task, cancel, progress=None):
     done = task.pump()
     if progress is not None:
         context.workspace.status_text_set(None if done else progress())
-    for area in context.window.screen.areas:
-        if area.type == 'VIEW_3D':
-            area.tag_redraw()
+    redraw()
     if not done:
         return {'PASS_THROUGH'}
     context.window_manager.event_timer_remove(op.timer)
@@ -53,3 +52,12 @@ def report_end(op, task):
     """Report how ``task`` ended; FINISHED only if it finished."""
     op.report({task.level}, task.message)
     return {'FINISHED'} if task.state == "finished" else {'CANCELLED'}
+
+
+def redraw():
+    """Redraw every 3D Viewport (the panel's progress, the previewed shape)."""
+    wm = getattr(bpy.context, "window_manager", None)
+    for window in (wm.windows if wm else ()):
+        for area in window.screen.areas:
+            if area.type == 'VIEW_3D':
+                area.tag_redraw()

@@ -68,9 +68,13 @@ def mesh_for(context):
 def base_coords(mesh):
     """Basis shape-key coordinates if there are shape keys, else the mesh vertices; never the
     modifier result."""
-    src = mesh.shape_keys.reference_key.data if mesh.shape_keys else mesh.vertices
-    co = np.empty(len(src) * 3, np.float32)
-    src.foreach_get("co", co)
+    return _coords(mesh.shape_keys.reference_key.data if mesh.shape_keys else mesh.vertices)
+
+
+def _coords(points):
+    """(n, 3) float64 ``co`` of mesh vertices or shape-key points."""
+    co = np.empty(len(points) * 3, np.float32)
+    points.foreach_get("co", co)
     return co.reshape(-1, 3).astype(np.float64)
 
 
@@ -239,9 +243,15 @@ def _shape_digest(topo, verts):
 
 
 def key_coords(key):
-    co = np.empty(len(key.data) * 3, np.float32)
-    key.data.foreach_get("co", co)
-    return co.reshape(-1, 3).astype(np.float64)
+    return _coords(key.data)
+
+
+def object_of(uid, name=None):
+    """The object with session_uid ``uid`` (``name``: where it most likely is), or None."""
+    obj = bpy.data.objects.get(name) if name else None
+    if obj is not None and obj.session_uid == uid:
+        return obj
+    return next((o for o in bpy.data.objects if o.session_uid == uid), None)
 
 
 def find(problem):
@@ -279,6 +289,49 @@ def write_key(problem, vertices, key_name=None):
     obj.active_shape_key_index = keys.key_blocks.find(key.name)
     mesh.update()
     return key
+
+
+class KeySnapshot:
+    """The result shape key of ``obj`` before solves write into it, to put back: key
+    ``key_name`` if the object has it (the solves overwrite it; its coordinates, value and
+    relative key return), else none (the solves add one, named in ``key_name`` once written:
+    it is removed, and so is the Basis the solves added)."""
+
+    def __init__(self, obj, key_name):
+        keys = obj.data.shape_keys
+        self.had_keys = keys is not None
+        self.active = obj.active_shape_key_index
+        key = keys.key_blocks.get(key_name) if key_name and keys is not None else None
+        if key is not None and key == keys.reference_key:
+            key = None  # write_key adds a key next to the Basis then
+        self.existing = key is not None
+        self.key_name = key.name if key is not None else None
+        if key is not None:
+            self.coords = key_coords(key)
+            self.value, self.relative = key.value, key.relative_key.name
+
+    def restore(self, obj, value=None):
+        """Put the key back (``value``: the key's value instead of its old one)."""
+        mesh = obj.data
+        keys = mesh.shape_keys
+        key = keys.key_blocks.get(self.key_name) if keys is not None and self.key_name else None
+        if key is not None and not self.existing:
+            obj.shape_key_remove(key)
+            keys = mesh.shape_keys
+            if not self.had_keys and len(keys.key_blocks) == 1 and np.array_equal(
+                    key_coords(keys.reference_key), vertex_coords(mesh)):
+                obj.shape_key_clear()  # the Basis the solves added, unchanged: drop it too
+        elif key is not None:
+            key.data.foreach_set("co", self.coords.astype(np.float32).ravel())
+            key.value = self.value if value is None else value
+            key.relative_key = keys.key_blocks.get(self.relative, keys.reference_key)
+        if mesh.shape_keys is not None:
+            obj.active_shape_key_index = min(self.active, len(mesh.shape_keys.key_blocks) - 1)
+        mesh.update()
+
+
+def vertex_coords(mesh):
+    return _coords(mesh.vertices)
 
 
 def write(problem, result, key_name=None):

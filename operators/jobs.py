@@ -3,7 +3,8 @@
 The worker never touches bpy. By default it only relays a child process that runs the solver
 (``solver.worker``; preference *Solve in a Separate Process*): long C calls then hold the child's
 GIL, never Blender's. Cancel asks the child to stop and kills it after ``CANCEL_GRACE``; a child
-that stopped in time stays for the object's next solve with its caches. ``pump()`` runs on the
+that stopped in time stays idle for the object's next solve with its caches. ``state.session``
+keeps each object's running Job, its last message and the idle child. ``pump()`` runs on the
 main thread (the modal operator's timer calls it; headless code and tests call it directly): it
 drains the queues, records progress and writes finished results. With ``preview=True`` (the
 modal Solve) it also writes the newest iterate into the result shape key, so the viewport shows
@@ -17,88 +18,10 @@ import sys
 import threading
 import time
 
-import bpy
-import numpy as np
+from . import data, prefs
+from .state import session
 
-from ..solver import worker
-from . import data, props
-
-_jobs = {}  # object session_uid -> running Job
-last = {}  # object session_uid -> (level, message) of the last finished job, for the panel
 CANCEL_GRACE = 0.25  # seconds a cancelled child may take to stop by itself (keeping its caches)
-
-
-class _Children:
-    """The idle solver process of the most recently solved object: it holds that mesh's
-    set-up and factors (``solver.reuse``), so its next solve (live, baking, re-solve) is faster.
-    Taken and kept by worker threads, hence the lock."""
-
-    def __init__(self):
-        self._lock = threading.Lock()
-        self._idle = {}  # object session_uid -> worker.Child
-
-    def take(self, uid):
-        with self._lock:
-            child = self._idle.pop(uid, None)
-        return child if child is not None and child.alive else worker.Child()
-
-    def keep(self, uid, child):
-        with self._lock:
-            old, self._idle = self._idle, {uid: child}
-        for other in old.values():
-            if other is not child:
-                other.close()
-
-    def close(self):
-        with self._lock:
-            old, self._idle = self._idle, {}
-        for child in old.values():
-            child.close()
-
-
-_children = _Children()
-
-
-class _KeySnapshot:
-    """The shape keys of the solved mesh before the first preview write, to put back."""
-
-    def __init__(self, obj, problem):
-        keys = obj.data.shape_keys
-        self.had_keys = keys is not None
-        self.active = obj.active_shape_key_index
-        key = None if problem.new_key or keys is None else keys.key_blocks.get(problem.key_name)
-        if key is not None and key == keys.reference_key:
-            key = None
-        self.existing = key is not None  # preview overwrites this key; else it adds one
-        self.key_name = key.name if key is not None else None
-        if key is not None:
-            self.coords = data.key_coords(key)
-            self.value, self.relative = key.value, key.relative_key.name
-
-    def restore(self, obj):
-        keys = obj.data.shape_keys
-        if keys is None:
-            return
-        key = keys.key_blocks.get(self.key_name) if self.key_name else None
-        if key is not None and not self.existing:
-            obj.shape_key_remove(key)
-            keys = obj.data.shape_keys
-            if not self.had_keys and len(keys.key_blocks) == 1 and np.array_equal(
-                    data.key_coords(keys.reference_key), _vertex_coords(obj.data)):
-                obj.shape_key_clear()  # the Basis the preview added, unchanged: drop it too
-        elif key is not None:
-            key.data.foreach_set("co", self.coords.astype(np.float32).ravel())
-            key.value = self.value
-            key.relative_key = keys.key_blocks.get(self.relative, keys.reference_key)
-        if obj.data.shape_keys is not None:
-            obj.active_shape_key_index = min(self.active, len(obj.data.shape_keys.key_blocks) - 1)
-        obj.data.update()
-
-
-def _vertex_coords(mesh):
-    co = np.empty(len(mesh.vertices) * 3, np.float32)
-    mesh.vertices.foreach_get("co", co)
-    return co.reshape(-1, 3).astype(np.float64)
 
 
 class Job:
@@ -144,7 +67,7 @@ class Job:
     def _relay(self):
         """Hand the problem to this object's solver process and pass its messages on. Cancel
         asks the child to stop and kills it if it has not within ``CANCEL_GRACE`` seconds."""
-        self.child = child = _children.take(self.problem.uid)
+        self.child = child = session.take_child(self.problem.uid)
         self.cancel.on_set = self._stop_child
         if self.cancel.is_set():
             self._stop_child()
@@ -154,7 +77,7 @@ class Job:
             else:
                 if self._killer is not None:
                     self._killer.cancel()
-                _children.keep(self.problem.uid, child)
+                session.keep_child(self.problem.uid, child)
                 self.queue.put((kind, payload))
                 return
         if self.cancel.is_set():
@@ -182,7 +105,7 @@ class Job:
             elif kind == "done":
                 self._finish(payload)
             else:
-                obj = bpy.data.objects.get(self.problem.name)
+                obj = data.object_of(self.problem.uid, self.problem.name)
                 self._end("failed", 'ERROR', str(data.explain(obj, self.problem, payload)))
         if newest is not None and not self.done:
             self._show(newest)
@@ -196,7 +119,8 @@ class Job:
         except data.PlasticError:
             return
         if self._snapshot is None:
-            self._snapshot = _KeySnapshot(obj, self.problem)
+            p = self.problem
+            self._snapshot = data.KeySnapshot(obj, None if p.new_key else p.key_name)
         key = data.write_key(self.problem, vertices, self._snapshot.key_name)
         self._snapshot.key_name = key.name
         self.previewed += 1
@@ -206,7 +130,7 @@ class Job:
         snap, self._snapshot = self._snapshot, None
         if snap is None:
             return
-        obj = next((o for o in bpy.data.objects if o.session_uid == self.problem.uid), None)
+        obj = data.object_of(self.problem.uid, self.problem.name)
         if obj is not None and obj.type == 'MESH' and not obj.data.is_editmode:
             snap.restore(obj)
 
@@ -230,9 +154,10 @@ class Job:
         self.thread.join()
         self._restore()  # a finished job has written its result and dropped the snapshot
         self.state, self.level, self.message = state, level, message
-        if _jobs.get(self.problem.uid) is self:
-            del _jobs[self.problem.uid]
-        last[self.problem.uid] = (level, message)
+        rec = session.record(self.problem.uid)
+        if rec.job is self:
+            rec.job = None
+        session.tell(self.problem.uid, level, message)
 
     def stop(self, why="stopped"):
         """Cancel and wait for the worker; nothing is written."""
@@ -257,9 +182,9 @@ class _Cancel(threading.Event):
 def use_process():
     """Solve in a child process unless the preferences say otherwise (default: yes) or this
     Python cannot start one (``sys.executable`` is not a Python interpreter)."""
-    prefs = props.preferences()
+    settings = prefs.preferences()
     python = os.path.basename(sys.executable or "").lower()
-    return (prefs is None or prefs.solve_in_process) and python.startswith("python")
+    return (settings is None or settings.solve_in_process) and python.startswith("python")
 
 
 def solve_arguments(problem):
@@ -295,7 +220,7 @@ def summary(problem, result, key):
 
 
 def running(obj):
-    return _jobs.get(obj.session_uid) if obj is not None else None
+    return session.of(obj).job
 
 
 def start(obj, preview=False, new_key=None, **overrides):
@@ -308,44 +233,16 @@ def start(obj, preview=False, new_key=None, **overrides):
     if new_key is not None:
         problem.new_key = new_key
     job = Job(problem, preview)
-    _jobs[job.problem.uid] = job
+    session.record(problem.uid).job = job
     job.thread.start()
     return job
 
 
 def pump():
     """Pump every running job (main thread). Returns the jobs that finished in this call."""
-    return [job for job in list(_jobs.values()) if job.pump()]
+    return [job for job in session.each("job") if job.pump()]
 
 
 def stop_all(why="stopped"):
-    for job in list(_jobs.values()):
+    for job in session.each("job"):
         job.stop(why)
-
-
-@bpy.app.handlers.persistent
-def _on_load_pre(*_args):
-    stop_all("stopped: another file is loading")  # its objects are about to disappear
-    _children.close()
-
-
-@bpy.app.handlers.persistent
-def _on_undo_pre(*_args):
-    stop_all("cancelled by undo")  # its result would land on a state the artist has left
-
-
-_HANDLERS = (("load_pre", _on_load_pre), ("undo_pre", _on_undo_pre), ("redo_pre", _on_undo_pre))
-
-
-def register():
-    for name, fn in _HANDLERS:
-        getattr(bpy.app.handlers, name).append(fn)
-
-
-def unregister():
-    for name, fn in _HANDLERS:
-        if fn in getattr(bpy.app.handlers, name):
-            getattr(bpy.app.handlers, name).remove(fn)
-    stop_all("stopped: the add-on was disabled")
-    _children.close()
-    last.clear()

@@ -9,10 +9,13 @@ background, warm-started from the last plastic state and shape (see ``data.saved
 its iterates previewed in the shape key. A change during a solve cancels it; the next solve starts
 from the newest targets once the cancelled worker has returned (never two solves on one object).
 
-``pump()`` does the debouncing and drives the jobs; a timer calls it while something is pending
-or running when a window exists. Headless (no timers) call ``on_depsgraph_update`` and ``pump()``
-directly. The handler is dropped on file load (not persistent) and re-installed by ``load_post``
-when the loaded file has live objects; ``unregister`` removes both.
+Switching Live only marks the object (``switched``, the property's update); ``pump()`` does the
+rest: it follows or drops the marked objects, debounces, starts and cancels the solves and drives
+their jobs (which write the results). ``tick`` -- a timer, while something is pending or running
+and a window exists -- calls it and redraws. Headless (no timers) call ``on_depsgraph_update``
+and ``pump()`` directly. The handler is dropped on file load (``stop_all``) and re-installed
+(``resume``, on load_post) when the loaded file has live objects; the add-on's handler table
+(``operators.handlers``) calls both.
 """
 
 import time
@@ -21,6 +24,8 @@ import bpy
 import numpy as np
 
 from . import data, jobs
+from .common import redraw
+from .state import session
 
 DEBOUNCE = 0.3  # seconds without landmark changes before a live solve starts
 INTERVAL = 0.05  # timer period while something is pending or running
@@ -31,7 +36,7 @@ def now():
 
 
 class Live:
-    """Bookkeeping of one live object (kept in ``_live`` by session_uid)."""
+    """Bookkeeping of one live object (``live`` of its ``state.session`` record)."""
 
     def __init__(self, obj):
         self.name, self.uid = obj.name, obj.session_uid
@@ -41,10 +46,6 @@ class Live:
         self.restarts = 0  # solves cancelled because the landmarks moved again
         self.off = False  # live was switched off: only collecting the cancelled job
         self.last_result = None  # solver result of the last finished live solve
-
-
-_live = {}  # session_uid -> Live
-_timer = {"on": False}
 
 
 def signature(obj):
@@ -58,106 +59,117 @@ def signature(obj):
     return tuple(np.concatenate(rows).tolist()), tuple(e.name for e in empties)
 
 
-def _object(state):
-    obj = bpy.data.objects.get(state.name)
-    if obj is None or obj.session_uid != state.uid:
-        obj = next((o for o in bpy.data.objects if o.session_uid == state.uid), None)
-        if obj is not None:
-            state.name = obj.name
+def tracking(obj):
+    """The Live bookkeeping of ``obj``, or None."""
+    return session.of(obj).live
+
+
+def _object(live):
+    obj = data.object_of(live.uid, live.name)
+    if obj is not None:
+        live.name = obj.name
     return obj
 
 
-def check(obj, state=None):
-    """Note a landmark change of live ``obj`` (the handler's work for one object). Returns True
-    when its targets differ from the ones last solved or pending."""
-    state = state or _live.get(obj.session_uid)
-    if state is None:
-        return False
+def check(obj, live, t=None):
+    """Note a landmark change of live ``obj`` at time ``t`` (default: now; the handler's work
+    for one object). Returns True when its targets differ from the ones last solved or
+    pending."""
     sig = signature(obj)
-    newest = state.pending[0] if state.pending else state.solved
+    newest = live.pending[0] if live.pending else live.solved
     if sig == newest:
         return False
-    state.pending = (sig, now())
-    _ensure_timer()
+    live.pending = (sig, now() if t is None else t)
+    _wake()
     return True
 
 
 def on_depsgraph_update(_scene=None, _depsgraph=None):
     """depsgraph_update_post: installed only while some object is live."""
-    for uid, state in list(_live.items()):
-        if state.off:
+    for live in session.each("live"):
+        if live.off:
             continue
-        obj = _object(state)
+        obj = _object(live)
         if obj is None or obj.type != 'MESH' or not obj.plastic_deform.live:
-            _drop(uid)
+            _drop(live.uid)
             continue
-        check(obj, state)
+        check(obj, live)
+
+
+def switched(obj):
+    """``MeshSettings.live`` update: the next ``pump()`` follows or drops ``obj`` (the
+    debounce counts from now)."""
+    session.record(obj.session_uid).switched = now()
+    _wake()
 
 
 def pump(t=None):
-    """Debounce, start/cancel/restart live solves and drive their jobs (main thread).
-    Returns True while anything is pending or running."""
+    """Follow or drop the objects whose Live was switched, debounce, start/cancel/restart live
+    solves and drive their jobs (main thread). Returns True while anything is pending or
+    running."""
     t = now() if t is None else t
+    for uid, rec in list(session.records.items()):
+        if rec.switched is not None:
+            switched, rec.switched = rec.switched, None
+            obj = data.object_of(uid)
+            if obj is not None and obj.type == 'MESH' and obj.plastic_deform.live:
+                _follow(obj, switched)
+            else:
+                _drop(uid)
+            session.tidy(uid)
     busy = False
-    for uid, state in list(_live.items()):
-        job = state.job
+    for live in session.each("live"):
+        job = live.job
         if job is not None and job.pump():
             if job.state == "finished":
-                state.last_result = job.result
-            state.job = job = None
-        if state.off:
+                live.last_result = job.result
+            live.job = job = None
+        if live.off:
             if job is None:
-                _live.pop(uid, None)
+                _forget(live.uid)
             busy = busy or job is not None
             continue
-        obj = _object(state)
+        obj = _object(live)
         if obj is None:
             if job is None:
-                _live.pop(uid, None)
+                _forget(live.uid)
             continue
-        if state.pending is not None:
-            sig, changed = state.pending
+        if live.pending is not None:
+            sig, changed = live.pending
             if t - changed < DEBOUNCE:
                 busy = True
                 continue
             if job is not None:  # the landmarks moved during this solve: stop it, restart after
                 if not job.cancel.is_set():
                     job.cancel.set()
-                    state.restarts += 1
+                    live.restarts += 1
             elif jobs.running(obj) is None:  # else a manual Solve is in flight: wait for it
-                state.pending = None
-                state.solved = sig
-                _start(obj, state)
-        busy = busy or state.job is not None or state.pending is not None
+                live.pending = None
+                live.solved = sig
+                _start(obj, live)
+        busy = busy or live.job is not None or live.pending is not None
     return busy
 
 
-def _start(obj, state):
+def _start(obj, live):
     try:
         # Every live solve overwrites the same key (New Key per Solve would add one per drag).
-        state.job = jobs.start(obj, preview=True, new_key=False)
+        live.job = jobs.start(obj, preview=True, new_key=False)
     except data.PlasticError as err:  # e.g. in Edit Mode, no landmarks: shown in the panel
-        jobs.last[obj.session_uid] = ('ERROR', str(err))
+        session.tell(obj.session_uid, 'ERROR', str(err))
 
 
-def _tick():
+def tick():
+    """The timer: ``pump()`` and redraw (the panel's progress; the mesh redraws from its own
+    update) until nothing is pending or running."""
     busy = pump()
-    wm = getattr(bpy.context, "window_manager", None)
-    for window in (wm.windows if wm else ()):
-        for area in window.screen.areas:
-            if area.type == 'VIEW_3D':
-                area.tag_redraw()  # the panel's progress; the mesh redraws from its own update
-    if not busy:
-        _timer["on"] = False
-        return None
-    return INTERVAL
+    redraw()
+    return INTERVAL if busy else None
 
 
-def _ensure_timer():
-    if bpy.app.background or _timer["on"]:
-        return  # headless: no timers fire, pump() is called directly
-    _timer["on"] = True
-    bpy.app.timers.register(_tick, first_interval=INTERVAL)
+def _wake():
+    if not bpy.app.background and not bpy.app.timers.is_registered(tick):
+        bpy.app.timers.register(tick, first_interval=INTERVAL)  # headless: pump() is called
 
 
 def _install():
@@ -172,85 +184,56 @@ def _uninstall():
         handlers.remove(on_depsgraph_update)
 
 
-def enable(obj):
-    """Make ``obj`` live; it solves once for its current landmarks (after the debounce)."""
-    state = _live.get(obj.session_uid)
-    if state is None or state.off:
-        state = _live[obj.session_uid] = Live(obj)
+def _follow(obj, t):
+    """Make ``obj`` live (switched at time ``t``); it solves once for its current landmarks
+    (after the debounce)."""
+    rec = session.record(obj.session_uid)
+    live = rec.live
+    if live is None:
+        live = rec.live = Live(obj)
+    elif live.off:  # switched back on before its cancelled solve was collected
+        live.off, live.solved = False, None
     _install()
-    check(obj, state)
-    return state
+    check(obj, live, t)
 
 
 def _drop(uid, wait=False):
     """Stop following ``uid``. A running solve is cancelled; ``pump()`` collects it (or, with
     ``wait``, it is joined here: file load, unregister)."""
-    state = _live.get(uid)
-    if state is None:
+    rec = session.get(uid)
+    live = rec.live if rec is not None else None
+    if live is None:
         return
-    state.off, state.pending = True, None
-    if state.job is not None and not state.job.done:
-        state.job.cancel.set()
+    live.off, live.pending = True, None
+    if live.job is not None and not live.job.done:
+        live.job.cancel.set()
         if wait:
-            state.job.stop()
-    if wait or state.job is None or state.job.done:
-        _live.pop(uid, None)
+            live.job.stop()
+    if wait or live.job is None or live.job.done:
+        _forget(uid)
     else:
-        _ensure_timer()
-    if not any(not s.off for s in _live.values()):
+        _wake()
+    if all(other.off for other in session.each("live")):
         _uninstall()
 
 
-def disable(obj):
-    _drop(obj.session_uid)
+def _forget(uid):
+    session.record(uid).live = None
+    session.tidy(uid)
 
 
-def update_live(self, context):
-    """``MeshSettings.live`` update callback."""
-    obj = self.id_data
-    if self.live:
-        enable(obj)
-    else:
-        disable(obj)
-
-
-def state(obj):
-    return _live.get(obj.session_uid) if obj is not None else None
-
-
-def _stop_all():
-    for uid in list(_live):
-        _drop(uid, wait=True)
-    _live.clear()
+def stop_all():
+    """Stop following every object, joining their solves (file load, unregister)."""
+    for live in session.each("live"):
+        _drop(live.uid, wait=True)
     _uninstall()
 
 
-@bpy.app.handlers.persistent
-def _on_load_pre(*_args):
-    _stop_all()
-
-
-@bpy.app.handlers.persistent
-def _on_load_post(*_args):
+def resume():
+    """Follow the live objects of a file just loaded (load_post): it holds their results."""
     for obj in bpy.data.objects:
         if obj.type == 'MESH' and obj.plastic_deform.live:
-            state = _live[obj.session_uid] = Live(obj)
-            state.solved = signature(obj)  # the file holds the result of these targets
-    if _live:
+            live = session.record(obj.session_uid).live = Live(obj)
+            live.solved = signature(obj)
+    if session.each("live"):
         _install()
-
-
-def register():
-    bpy.app.handlers.load_pre.append(_on_load_pre)
-    bpy.app.handlers.load_post.append(_on_load_post)
-
-
-def unregister():
-    for handlers, fn in ((bpy.app.handlers.load_pre, _on_load_pre),
-                         (bpy.app.handlers.load_post, _on_load_post)):
-        if fn in handlers:
-            handlers.remove(fn)
-    _stop_all()
-    if _timer["on"] and bpy.app.timers.is_registered(_tick):
-        bpy.app.timers.unregister(_tick)
-    _timer["on"] = False

@@ -164,7 +164,7 @@ class MeshSettings(bpy.types.PropertyGroup):
         description="Start from the plastic state of the previous solve, so small landmark "
         "edits solve quickly and continue the same deformation")
     live: BoolProperty(
-        name="Live", update=lambda self, context: live.update_live(self, context),
+        name="Live", update=lambda self, _context: live.switched(self.id_data),
         description="Solve again whenever a landmark Empty of this mesh moves (after a short "
         "pause; a solve in progress restarts from the newest positions, continuing from the "
         "last result)")
@@ -189,27 +189,7 @@ def _clean(value):
     return float(f"{value:.7g}") if isinstance(value, float) else value
 
 
-class Preferences(bpy.types.AddonPreferences):
-    bl_idname = __package__.rpartition(".")[0]  # the extension's package
-
-    solve_in_process: BoolProperty(
-        name="Solve in a Separate Process", default=True,
-        description="Run each background solve in its own Python process: the interface never "
-        "stutters and Cancel takes at most a quarter second. Off: solve in a thread of Blender "
-        "(the first solve of a mesh starts about 0.25 s sooner, but large meshes can freeze the "
-        "interface for a moment)")
-
-    def draw(self, _context):
-        self.layout.prop(self, "solve_in_process")
-
-
-def preferences():
-    """The add-on preferences, or None when registered without the add-on system (scripts)."""
-    addon = bpy.context.preferences.addons.get(Preferences.bl_idname)
-    return addon.preferences if addon is not None else None
-
-
-CLASSES = (Landmark, MeshSettings, Preferences)
+CLASSES = (Landmark, MeshSettings)
 
 
 def register():

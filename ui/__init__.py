@@ -2,7 +2,8 @@
 
 import bpy
 
-from ..operators import bake, data, jobs, props
+from ..operators import data, props
+from ..operators.state import session
 
 
 class PLASTIC_DEFORM_UL_landmarks(bpy.types.UIList):
@@ -68,20 +69,20 @@ class PLASTIC_DEFORM_PT_main(_Panel, bpy.types.Panel):
         self.draw_solve(layout, obj)
 
     def draw_solve(self, layout, obj):
-        job = jobs.running(obj)
+        rec = session.of(obj)
+        job = rec.job
         row = layout.row(align=True)
         if job is None:
             row.operator("plastic_deform.solve", icon='PLAY')
         row.prop(obj.plastic_deform, "live", toggle=True, icon='REC')
-        baking = bake.running(obj)
-        if baking is not None:
-            _draw_bake(layout, baking)
+        if rec.bake is not None:
+            _draw_bake(layout, rec.bake)
         elif job is None:
             row = layout.row(align=True)
             row.operator("plastic_deform.bake_shape_key", icon='SHAPEKEY_DATA')
             row.operator("plastic_deform.bake_animation", icon='RENDER_ANIMATION')
         if job is None:
-            level, message = jobs.last.get(obj.session_uid, ('INFO', ""))
+            level, message = rec.message
             if message:
                 box = layout.box()
                 box.alert = level == 'ERROR'

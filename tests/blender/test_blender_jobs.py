@@ -14,6 +14,7 @@ import pytest
 import plastic_deform
 import plastic_deform.solver as solver
 from plastic_deform.operators import data, jobs
+from plastic_deform.operators.state import session
 from plastic_deform.solver.backend import igl_import_error
 
 import bl_util as u
@@ -137,7 +138,7 @@ def test_child_is_stopped_with_the_file_or_the_add_on(how):
         plastic_deform.unregister()
         plastic_deform.register()
     assert job.state == "cancelled" and not job.thread.is_alive()
-    assert not job.child.alive and not jobs._jobs
+    assert not job.child.alive and not session.each("job")
 
 
 @pytest.mark.parametrize("step", ["undo", "redo"])
@@ -152,7 +153,7 @@ def test_undo_or_redo_during_a_solve_cancels_it(step):
         bpy.ops.ed.undo()
     _obj, job = _solving(obj=bpy.data.objects["Ball"])
     getattr(bpy.ops.ed, step)()
-    assert job.state == "cancelled" and "cancelled by undo" in job.message and not jobs._jobs
+    assert job.state == "cancelled" and "cancelled by undo" in job.message and not session.each("job")
     assert bpy.data.objects["Ball"].data.shape_keys is None  # the previews were taken back
 
 
@@ -248,7 +249,7 @@ def test_worker_error_is_reported_with_selection():
     assert job.state == "failed" and job.level == 'ERROR'
     assert "1 non-manifold edges (selected)" in job.message
     assert sum(ed.select for ed in obj.data.edges) == 1
-    assert jobs.last[obj.session_uid] == ('ERROR', job.message)
+    assert session.get(obj.session_uid).message == ('ERROR', job.message)
 
 
 def test_file_load_stops_worker(gated):
@@ -257,7 +258,7 @@ def test_file_load_stops_worker(gated):
     job = _started(obj)
     bpy.ops.wm.read_homefile(use_empty=True)  # runs the load_pre handler
     assert not job.thread.is_alive() and job.state == "cancelled"
-    assert not jobs._jobs
+    assert not session.each("job")
 
 
 def test_unregister_joins_worker(gated):

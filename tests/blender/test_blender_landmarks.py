@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import plastic_deform
-from plastic_deform.operators import data, jobs, props
+from plastic_deform.operators import data, handlers, props
 from plastic_deform.solver import Settings
 
 import bl_util as u
@@ -17,10 +17,10 @@ def test_register_unregister_twice():
         assert not hasattr(bpy.types.Object, "plastic_deform")
         assert not hasattr(bpy.types, "PLASTIC_DEFORM_OT_solve")
         assert not hasattr(bpy.types, "PLASTIC_DEFORM_PT_main")
-        assert jobs._on_load_pre not in bpy.app.handlers.load_pre
+        assert not any(fn in getattr(bpy.app.handlers, name) for name, fn in handlers.HANDLERS)
         plastic_deform.register()
         assert hasattr(bpy.types, "PLASTIC_DEFORM_OT_solve") and hasattr(bpy.types, "PLASTIC_DEFORM_UL_landmarks")
-        assert bpy.app.handlers.load_pre[:].count(jobs._on_load_pre) == 1
+        assert all(getattr(bpy.app.handlers, name)[:].count(fn) == 1 for name, fn in handlers.HANDLERS)
     assert bpy.ops.plastic_deform.add_landmarks.poll() is False  # not in Edit Mode
 
 

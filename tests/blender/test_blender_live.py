@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from plastic_deform.operators import api, data, jobs, live
+from plastic_deform.operators.state import session
 
 import bl_util as u
 
@@ -48,8 +49,8 @@ def _live_ball(clock, max_iters=30):
     obj.plastic_deform.max_iters = max_iters
     top, _bottom, target = u.pole_setup(obj, pull=0.3)
     obj.plastic_deform.live = True
-    assert _handler_installed()
     _settle(clock, obj)  # enabling solves once
+    assert _handler_installed()
     assert obj.data.shape_keys is not None and data.STATE in obj.data
     (pull,) = [e for e in data.landmark_empties(obj) if not e.plastic_landmark.anchor]
     return obj, top, pull
@@ -65,17 +66,19 @@ def test_handler_only_while_something_is_live(clock):
     assert not _handler_installed()
     obj = u.make_sphere()
     u.pole_setup(obj)
-    obj.plastic_deform.live = True
-    assert _handler_installed() and live.state(obj) is not None
+    obj.plastic_deform.live = True  # only marks the object: pump() acts on it
+    assert not _handler_installed() and live.tracking(obj) is None
+    live.pump()
+    assert _handler_installed() and live.tracking(obj) is not None
     obj.plastic_deform.live = False
     live.pump()
-    assert not _handler_installed() and live.state(obj) is None
+    assert not _handler_installed() and live.tracking(obj) is None
 
 
 def test_moving_an_empty_resolves_after_debounce(clock):
     obj, top, pull = _live_ball(clock)
     _move(pull, 0.15)
-    st = live.state(obj)
+    st = live.tracking(obj)
     assert st.pending is not None
     clock.t += 0.1
     live.pump()
@@ -110,14 +113,14 @@ def test_nothing_relevant_moved_nothing_happens(clock):
     other.location.y += 1.0
     bpy.context.view_layer.update()
     live.on_depsgraph_update(bpy.context.scene, None)
-    assert live.state(obj).pending is None and not live.pump()
+    assert live.tracking(obj).pending is None and not live.pump()
     n = 200
     t = time.perf_counter()
     for _ in range(n):
         live.on_depsgraph_update(bpy.context.scene, None)
     per_call = (time.perf_counter() - t) / n
     assert per_call < 0.002, f"{per_call * 1000:.2f} ms per depsgraph update"
-    assert live.state(obj).pending is None
+    assert live.tracking(obj).pending is None
 
 
 def test_change_during_solve_cancels_and_restarts(clock, gated):
@@ -137,11 +140,11 @@ def test_change_during_solve_cancels_and_restarts(clock, gated):
     end = time.perf_counter() + 5
     while (job := jobs.running(obj)) is first or job is None:
         live.pump()
-        seen.update(id(j) for j in jobs._jobs.values())
-        assert len([j for j in jobs._jobs.values() if j.problem.uid == obj.session_uid]) <= 1
+        seen.update(id(j) for j in session.each("job"))
+        assert len([j for j in session.each("job") if j.problem.uid == obj.session_uid]) <= 1
         assert time.perf_counter() < end
         time.sleep(0.002)
-    assert first.state == "cancelled" and live.state(obj).restarts == 1
+    assert first.state == "cancelled" and live.tracking(obj).restarts == 1
     assert np.allclose(job.problem.targets, newest)
     assert len(gated) == 2  # never two solves on the object at once: the second began after
     job.stop()
@@ -151,7 +154,7 @@ def test_live_result_matches_cold_solve(clock):
     obj, _top, pull = _live_ball(clock)
     _move(pull, 0.1)
     _settle(clock, obj)
-    warm = live.state(obj).last_result
+    warm = live.tracking(obj).last_result
     assert warm is not None and not warm.cancelled
     obj.plastic_deform.live = False
     obj.plastic_deform.warm_start = False
@@ -163,7 +166,7 @@ def test_live_warm_start_needs_fewer_iterations(clock):
     obj, _top, pull = _live_ball(clock)
     _move(pull, 0.1)
     _settle(clock, obj)
-    warm = live.state(obj).last_result
+    warm = live.tracking(obj).last_result
     obj.plastic_deform.live = False
     obj.plastic_deform.warm_start = False
     cold = api.solve(obj, max_iters=30, write_key=False)
@@ -179,14 +182,14 @@ def test_file_load_and_unregister_drop_handler(clock, tmp_path):
     path = str(tmp_path / "live.blend")
     bpy.ops.wm.save_as_mainfile(filepath=path)
     bpy.ops.wm.read_homefile(use_empty=True)
-    assert not _handler_installed() and not live._live
+    assert not _handler_installed() and not session.each("live")
     bpy.ops.wm.open_mainfile(filepath=path)  # a file with a live object re-installs it
     assert _handler_installed()
     obj = bpy.data.objects["Ball"]
-    assert live.state(obj) is not None and live.state(obj).pending is None  # nothing moved
+    assert live.tracking(obj) is not None and live.tracking(obj).pending is None  # nothing moved
     plastic_deform.unregister()
     try:
-        assert not _handler_installed() and not live._live
+        assert not _handler_installed() and not session.each("live")
     finally:
         plastic_deform.register()
 
@@ -194,8 +197,8 @@ def test_file_load_and_unregister_drop_handler(clock, tmp_path):
 def test_timer_tick_runs_while_pending(clock):
     obj = u.make_sphere()
     u.pole_setup(obj)
-    assert live._tick() is None  # nothing live: the timer unregisters itself
+    assert live.tick() is None  # nothing live: the timer unregisters itself
     obj.plastic_deform.live = True
-    assert live._tick() == live.INTERVAL  # pending (debounce): keep ticking
+    assert live.tick() == live.INTERVAL  # pending (debounce): keep ticking
     obj.plastic_deform.live = False
-    assert live._tick() is None
+    assert live.tick() is None
