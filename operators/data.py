@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import bpy
 import numpy as np
 
-from ..solver import PlasticState, SolverError
+from ..solver import LandmarkError, MeshError, PlasticState, SolverError
 
 STATE = "plastic_deform_state"  # mesh ID property: (m, 6) plastic state, flattened
 STATE_TRIS = "plastic_deform_tris"  # fingerprint of the loop triangles the state belongs to
@@ -378,34 +378,40 @@ def _write_stretch(mesh, polys, state):
 
 def explain(obj, problem, err):
     """Turn a SolverError into an artist message, selecting the offending elements on the mesh
-    (or the offending Empties)."""
+    (or the offending Empties). The message follows the error's type and the elements it names."""
     if not isinstance(err, SolverError):
         return PlasticError(f"Solver failed: {err}")
     elements = err.elements
     if obj is None or obj.type != 'MESH' or obj.data.is_editmode:
         return PlasticError(str(err))
-    mesh = obj.data
-    if "landmarks" in elements:
+    if isinstance(err, LandmarkError) and "landmarks" in elements:
         names = [problem.empties[i] for i in np.ravel(elements["landmarks"]) if i < len(problem.empties)]
         for name in names:
             bpy.data.objects[name].select_set(True)
         return PlasticError(f"{err} Landmarks: {', '.join(names)} (selected).")
-    kind, count = _select(mesh, problem, elements)
+    kind, count = _select(obj.data, problem, elements)
     if not count:
         return PlasticError(str(err))
-    text = str(err)
-    if kind == "edges" and "manifold" in text.lower():
-        text = (f"Mesh has {count} non-manifold edges (selected). "
-                "Plastic Deform needs a manifold surface.")
-    elif kind == "edges" and "orientation" in text.lower():
-        text = (f"Face normals disagree across {count} edges (selected). Recalculate them "
-                "(Mesh > Normals > Recalculate Outside).")
-    elif kind == "triangles" and ("area" in text.lower() or "degenerate" in text.lower()):
-        text = (f"Mesh has {count} zero-area faces (selected). Dissolve or merge them "
-                "(Mesh > Clean Up > Degenerate Dissolve).")
-    else:
-        text = f"{text} ({count} {kind} selected)"
-    return PlasticError(text)
+    if isinstance(err, MeshError) and kind == "edges":
+        # The solver names edges for two faults: more than two faces on an edge, or normals
+        # that disagree across it.
+        if _non_manifold(problem.triangles, elements["edges"]):
+            return PlasticError(f"Mesh has {count} non-manifold edges (selected). "
+                                "Plastic Deform needs a manifold surface.")
+        return PlasticError(f"Face normals disagree across {count} edges (selected). "
+                            "Recalculate them (Mesh > Normals > Recalculate Outside).")
+    if isinstance(err, MeshError) and kind == "triangles":
+        # Blender's loop triangles have three distinct valid vertices: the only triangle fault
+        # left is a (near) zero area.
+        return PlasticError(f"Mesh has {count} zero-area faces (selected). Dissolve or merge "
+                            "them (Mesh > Clean Up > Degenerate Dissolve).")
+    return PlasticError(f"{err} ({count} {kind} selected)")
+
+
+def _non_manifold(triangles, edges):
+    """Whether the first of ``edges`` is shared by more than two of ``triangles``."""
+    edge = np.asarray(edges).reshape(-1, 2)[0]
+    return np.count_nonzero(np.isin(triangles, edge).sum(axis=1) == 2) > 2
 
 
 def _select(mesh, problem, elements):
