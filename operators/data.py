@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import bpy
 import numpy as np
 
-from ..solver import PlasticState, SolverError
+from ..solver import LandmarkError, MeshError, PlasticState, SolverError
 
 STATE = "plastic_deform_state"  # mesh ID property: (m, 6) plastic state, flattened
 STATE_TRIS = "plastic_deform_tris"  # fingerprint of the loop triangles the state belongs to
@@ -68,9 +68,13 @@ def mesh_for(context):
 def base_coords(mesh):
     """Basis shape-key coordinates if there are shape keys, else the mesh vertices; never the
     modifier result."""
-    src = mesh.shape_keys.reference_key.data if mesh.shape_keys else mesh.vertices
-    co = np.empty(len(src) * 3, np.float32)
-    src.foreach_get("co", co)
+    return _coords(mesh.shape_keys.reference_key.data if mesh.shape_keys else mesh.vertices)
+
+
+def _coords(points):
+    """(n, 3) float64 ``co`` of mesh vertices or shape-key points."""
+    co = np.empty(len(points) * 3, np.float32)
+    points.foreach_get("co", co)
     return co.reshape(-1, 3).astype(np.float64)
 
 
@@ -239,9 +243,15 @@ def _shape_digest(topo, verts):
 
 
 def key_coords(key):
-    co = np.empty(len(key.data) * 3, np.float32)
-    key.data.foreach_get("co", co)
-    return co.reshape(-1, 3).astype(np.float64)
+    return _coords(key.data)
+
+
+def object_of(uid, name=None):
+    """The object with session_uid ``uid`` (``name``: where it most likely is), or None."""
+    obj = bpy.data.objects.get(name) if name else None
+    if obj is not None and obj.session_uid == uid:
+        return obj
+    return next((o for o in bpy.data.objects if o.session_uid == uid), None)
 
 
 def find(problem):
@@ -279,6 +289,49 @@ def write_key(problem, vertices, key_name=None):
     obj.active_shape_key_index = keys.key_blocks.find(key.name)
     mesh.update()
     return key
+
+
+class KeySnapshot:
+    """The result shape key of ``obj`` before solves write into it, to put back: key
+    ``key_name`` if the object has it (the solves overwrite it; its coordinates, value and
+    relative key return), else none (the solves add one, named in ``key_name`` once written:
+    it is removed, and so is the Basis the solves added)."""
+
+    def __init__(self, obj, key_name):
+        keys = obj.data.shape_keys
+        self.had_keys = keys is not None
+        self.active = obj.active_shape_key_index
+        key = keys.key_blocks.get(key_name) if key_name and keys is not None else None
+        if key is not None and key == keys.reference_key:
+            key = None  # write_key adds a key next to the Basis then
+        self.existing = key is not None
+        self.key_name = key.name if key is not None else None
+        if key is not None:
+            self.coords = key_coords(key)
+            self.value, self.relative = key.value, key.relative_key.name
+
+    def restore(self, obj, value=None):
+        """Put the key back (``value``: the key's value instead of its old one)."""
+        mesh = obj.data
+        keys = mesh.shape_keys
+        key = keys.key_blocks.get(self.key_name) if keys is not None and self.key_name else None
+        if key is not None and not self.existing:
+            obj.shape_key_remove(key)
+            keys = mesh.shape_keys
+            if not self.had_keys and len(keys.key_blocks) == 1 and np.array_equal(
+                    key_coords(keys.reference_key), vertex_coords(mesh)):
+                obj.shape_key_clear()  # the Basis the solves added, unchanged: drop it too
+        elif key is not None:
+            key.data.foreach_set("co", self.coords.astype(np.float32).ravel())
+            key.value = self.value if value is None else value
+            key.relative_key = keys.key_blocks.get(self.relative, keys.reference_key)
+        if mesh.shape_keys is not None:
+            obj.active_shape_key_index = min(self.active, len(mesh.shape_keys.key_blocks) - 1)
+        mesh.update()
+
+
+def vertex_coords(mesh):
+    return _coords(mesh.vertices)
 
 
 def write(problem, result, key_name=None):
@@ -325,34 +378,40 @@ def _write_stretch(mesh, polys, state):
 
 def explain(obj, problem, err):
     """Turn a SolverError into an artist message, selecting the offending elements on the mesh
-    (or the offending Empties)."""
+    (or the offending Empties). The message follows the error's type and the elements it names."""
     if not isinstance(err, SolverError):
         return PlasticError(f"Solver failed: {err}")
     elements = err.elements
     if obj is None or obj.type != 'MESH' or obj.data.is_editmode:
         return PlasticError(str(err))
-    mesh = obj.data
-    if "landmarks" in elements:
+    if isinstance(err, LandmarkError) and "landmarks" in elements:
         names = [problem.empties[i] for i in np.ravel(elements["landmarks"]) if i < len(problem.empties)]
         for name in names:
             bpy.data.objects[name].select_set(True)
         return PlasticError(f"{err} Landmarks: {', '.join(names)} (selected).")
-    kind, count = _select(mesh, problem, elements)
+    kind, count = _select(obj.data, problem, elements)
     if not count:
         return PlasticError(str(err))
-    text = str(err)
-    if kind == "edges" and "manifold" in text.lower():
-        text = (f"Mesh has {count} non-manifold edges (selected). "
-                "Plastic Deform needs a manifold surface.")
-    elif kind == "edges" and "orientation" in text.lower():
-        text = (f"Face normals disagree across {count} edges (selected). Recalculate them "
-                "(Mesh > Normals > Recalculate Outside).")
-    elif kind == "triangles" and ("area" in text.lower() or "degenerate" in text.lower()):
-        text = (f"Mesh has {count} zero-area faces (selected). Dissolve or merge them "
-                "(Mesh > Clean Up > Degenerate Dissolve).")
-    else:
-        text = f"{text} ({count} {kind} selected)"
-    return PlasticError(text)
+    if isinstance(err, MeshError) and kind == "edges":
+        # The solver names edges for two faults: more than two faces on an edge, or normals
+        # that disagree across it.
+        if _non_manifold(problem.triangles, elements["edges"]):
+            return PlasticError(f"Mesh has {count} non-manifold edges (selected). "
+                                "Plastic Deform needs a manifold surface.")
+        return PlasticError(f"Face normals disagree across {count} edges (selected). "
+                            "Recalculate them (Mesh > Normals > Recalculate Outside).")
+    if isinstance(err, MeshError) and kind == "triangles":
+        # Blender's loop triangles have three distinct valid vertices: the only triangle fault
+        # left is a (near) zero area.
+        return PlasticError(f"Mesh has {count} zero-area faces (selected). Dissolve or merge "
+                            "them (Mesh > Clean Up > Degenerate Dissolve).")
+    return PlasticError(f"{err} ({count} {kind} selected)")
+
+
+def _non_manifold(triangles, edges):
+    """Whether the first of ``edges`` is shared by more than two of ``triangles``."""
+    edge = np.asarray(edges).reshape(-1, 2)[0]
+    return np.count_nonzero(np.isin(triangles, edge).sum(axis=1) == 2) > 2
 
 
 def _select(mesh, problem, elements):
