@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .backend import SingularMatrix
+from .factorization import SingularMatrix
 from .forms import face_normals
 from .linalg import cross, normalize, rodrigues, skew
 

@@ -26,7 +26,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.linalg import cho_factor, cho_solve
 
-from .backend import SingularMatrix
+from .factorization import SingularMatrix
 from .equilibrium import Equilibrium
 from .errors import SolverError
 from .laplacian import bias_weights, plastic_laplacian

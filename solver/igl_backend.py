@@ -18,7 +18,7 @@ What libigl does here (everything else stays the shared numpy code of the solver
   right-hand sides: **the binding does reuse a precomputed factorization.** When neither
   factorization works (singular) or an LU solve is inaccurate, the matrix goes to
   SciPy's SuperLU (counted in ``stats["superlu_fallback"]``); a matrix SuperLU cannot factor
-  raises :class:`~.backend.SingularMatrix` as on the python path.
+  raises :class:`~.factorization.SingularMatrix` as on the python path.
 - **Face normals and areas** (``per_face_normals``, ``doublearea``), **rigid alignment**
   (``procrustes``) and the **benchmark metrics**: cotangent Laplacian and mixed Voronoi areas
   (``cotmatrix``, ``massmatrix``) for the mean curvature, and the self-intersection count
@@ -39,7 +39,7 @@ import scipy.sparse as sp
 
 import igl  # ImportError here means the compiled path is absent; get_backend handles it.
 
-from .backend import _CholmodFactor, _SuperLUFactor
+from .factorization import CholmodFactor, SuperLUFactor
 from .mesh import Topology
 
 _EMPTY_I = np.zeros(0, dtype=np.int64)
@@ -114,7 +114,7 @@ class _IglFactor:
     def _use_superlu(self):
         self._stats["superlu_fallback"] += 1
         self.kind = "superlu"
-        self._fallback = _SuperLUFactor(self._K)  # raises SingularMatrix like the python path
+        self._fallback = SuperLUFactor(self._K)  # raises SingularMatrix like the python path
 
     def solve(self, b):
         b = np.asarray(b, dtype=np.float64)
@@ -164,9 +164,9 @@ class IglBackend:
 
     def factor(self, K):
         if self.factorization == "scipy":
-            return _SuperLUFactor(K)
+            return SuperLUFactor(K)
         if self.factorization == "cholmod":
-            return _CholmodFactor(K)
+            return CholmodFactor(K)
         return _IglFactor(K, self.stats)
 
     # -- topology ----------------------------------------------------------------------------

@@ -1,13 +1,26 @@
-"""What one solve leaves for the next on the same mesh (live mode, baking, a re-solve).
+"""What one solve leaves for the next (live mode, baking, a re-solve): one cache, one rule.
 
-The pieces that depend only on the rest mesh, anchors and settings -- topology, the shell's DoFs
-and sparsity patterns, the plastic Laplacian and the regularizer factors -- are kept under a key
-made of exactly the inputs each is built from. Targets and warm starts may differ between solves
-that share them; any other change rebuilds the piece. One value per piece is kept (the latest).
+The rule: a piece is kept under its name and the fingerprint of exactly the inputs it is built
+from, and is only ever handed back for the same inputs. A lookup with other inputs builds the
+piece again; the cache never decides that "close enough" inputs may share a piece. Each name
+keeps its latest ``keep`` pieces (one unless :attr:`Reuse.KEEP` says more), the oldest goes first.
+
+Who keeps what, each keyed by its inputs:
+
+- per series of solves (the :class:`Reuse` a caller passes to :func:`~.api.solve`): topology
+  (triangles), the shell's DoFs and sparsity patterns (rest mesh, anchors, gauges, ν), the
+  plastic Laplacian and damping metric, the regularizer factors (metric, α, β, spread, locality,
+  damping decade) and the final state of the last solve (:mod:`.warm_start`: shell, thickness,
+  p and the vertices the solve returned, so only a warm start from that very result finds it);
+- per process (:data:`.factorization.PATTERNS`): what a sparse factorization needs from a
+  matrix's sparsity pattern alone (orderings, CHOLMOD templates).
+
+Targets may differ between solves that share pieces: no piece is built from them.
 """
 
 import hashlib
-from collections import Counter
+import threading
+from collections import Counter, OrderedDict
 
 import numpy as np
 
@@ -27,20 +40,49 @@ def fingerprint(*parts):
 
 
 class Reuse:
-    """A memo of solver pieces: ``get(name, key, build)`` returns the kept value of ``name`` if
-    it was built under ``key``, else builds and keeps it. ``hits``/``builds`` count per name."""
+    """A memo of solver pieces under the rule of the module docstring.
+
+    ``get(name, key, build)`` returns the kept piece of ``name`` built under ``key`` (a
+    :func:`fingerprint`), else builds and keeps it; ``find``/``keep`` look up and store a piece
+    that is produced rather than built (a solve's final state). ``hits``/``builds`` count per
+    name. Thread-safe: two solves of one process may share the process-wide cache."""
+
+    #: Pieces kept per name beyond the default one: the regularizer factors of two damping
+    #: decades (μ moves between neighbouring decades), four sparsity patterns (the stiffness
+    #: matrix and the regularizer's two blocks, plus one spare).
+    KEEP = {"regularizer": 2, "ordering": 4, "cholmod_pattern": 4}
 
     def __init__(self):
         self._items = {}
         self.hits, self.builds = Counter(), Counter()
+        self._lock = threading.RLock()  # a build may look up another piece (an ordering)
+
+    def find(self, name, key):
+        """The piece of ``name`` kept under ``key``, or None."""
+        with self._lock:
+            kept = self._items.get(name, {})
+            if key in kept:
+                self.hits[name] += 1
+                return kept[key]
+            return None
+
+    def keep(self, name, key, value):
+        """Keep ``value`` under ``key``, dropping the oldest pieces of ``name`` beyond its count."""
+        with self._lock:
+            kept = self._items.setdefault(name, OrderedDict())
+            kept.pop(key, None)
+            while len(kept) >= self.KEEP.get(name, 1):
+                kept.popitem(last=False)
+            kept[key] = value
+            return value
 
     def get(self, name, key, build):
-        held = self._items.get(name)
-        if held is not None and held[0] == key:
-            self.hits[name] += 1
-            return held[1]
-        self._items.pop(name, None)  # free the old piece before building its replacement
-        value = build()
-        self._items[name] = (key, value)
-        self.builds[name] += 1
-        return value
+        with self._lock:
+            value = self.find(name, key)
+            if value is None:
+                kept = self._items.get(name, {})
+                while len(kept) >= self.KEEP.get(name, 1):  # free old pieces before building
+                    kept.popitem(last=False)
+                value = self.keep(name, key, build())
+                self.builds[name] += 1
+            return value

@@ -50,26 +50,27 @@ needs_cholmod = pytest.mark.skipif(cholmod_import_error() is not None,
 
 @needs_cholmod
 def test_cholmod_solves_like_superlu_and_reuses_the_pattern():
-    from plastic_deform.solver.backend import _cholmod_patterns, _CholmodFactor
+    from plastic_deform.solver.factorization import CholmodFactor, pattern_piece
 
     K = grid_laplacian(30).tocsr()
     b = np.random.default_rng(1).standard_normal((K.shape[0], 2))
-    f = _CholmodFactor(K)
+    f = CholmodFactor(K)
     assert f._superlu is None  # SPD: CHOLMOD did it
     np.testing.assert_allclose(f.solve(b), PythonBackend().factor(K).solve(b), atol=1e-10)
     np.testing.assert_allclose(f.solve(b[:, 0]), f.solve(b)[:, 0], atol=1e-14)
-    again = _CholmodFactor(2.0 * K)  # same pattern, other values: same template, new factor
-    assert _cholmod_patterns.get(K.tocsc()) is _cholmod_patterns.get((2.0 * K).tocsc())
+    again = CholmodFactor(2.0 * K)  # same pattern, other values: same template, new factor
+    assert (pattern_piece("cholmod_pattern", K.tocsc(), None)
+            is pattern_piece("cholmod_pattern", (2.0 * K).tocsc(), None))
     np.testing.assert_allclose(again.solve(b), 0.5 * f.solve(b), atol=1e-10)
     np.testing.assert_allclose(f.solve(b), PythonBackend().factor(K).solve(b), atol=1e-10)  # kept
 
 
 @needs_cholmod
 def test_cholmod_hands_indefinite_matrices_to_superlu():
-    from plastic_deform.solver.backend import _CholmodFactor
+    from plastic_deform.solver.factorization import CholmodFactor
 
     K = (grid_laplacian(20) - 3.37 * sp.identity(400)).tocsr()  # eigenvalues on both sides of 0
-    f = _CholmodFactor(K)
+    f = CholmodFactor(K)
     assert f._superlu is not None
     b = np.ones(400)
     np.testing.assert_allclose(K @ f.solve(b), b, atol=1e-9)

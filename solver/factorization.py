@@ -1,0 +1,151 @@
+"""Sparse symmetric factorizations shared by every backend: SciPy's SuperLU and CHOLMOD (through
+cvxopt) in a nested-dissection ordering; ``Factor.solve(b)`` for (n,) or (n, k) right-hand sides.
+
+What a factorization needs from a sparsity pattern alone (the ordering, CHOLMOD's template) is
+kept in :data:`PATTERNS`, a process-wide :class:`~.reuse.Reuse`: every Newton step factors a
+matrix of the same pattern.
+"""
+
+import threading
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from scipy.sparse import csgraph
+
+from .reuse import Reuse, fingerprint
+
+#: Pattern-only pieces of factorizations, for the whole process (solves may run in two threads).
+PATTERNS = Reuse()
+
+
+class SingularMatrix(ArithmeticError):
+    """The matrix could not be factored (singular or numerically so)."""
+
+
+def nested_dissection(pattern, leaf=64):
+    """Fill-reducing symmetric ordering (n,) of a sparse matrix's graph by nested dissection.
+
+    Each level splits the graph at the middle BFS level from a pseudo-peripheral node: the two
+    sides are ordered first (recursively), the separating level last. Shells are thin 2-manifolds,
+    so the separators are short curves: less fill for CHOLMOD than its own AMD. SuperLU's
+    column ordering does better without it (see ``SuperLUFactor``)."""
+    G = sp.csr_matrix(pattern, dtype=bool)
+    G = (G + G.T).tocsr()
+    out = []
+
+    def split(nodes):
+        if len(nodes) <= leaf:
+            out.append(nodes)
+            return
+        sub = G[nodes][:, nodes]
+        d = csgraph.dijkstra(sub, indices=0, unweighted=True)
+        far = int(np.argmax(np.where(np.isfinite(d), d, -1.0)))
+        d = csgraph.dijkstra(sub, indices=far, unweighted=True)
+        d[~np.isfinite(d)] = d[np.isfinite(d)].max() + 1  # other components: one side
+        levels = np.bincount(d.astype(np.int64))
+        if len(levels) < 3:  # too dense to split
+            out.append(nodes)
+            return
+        mid = min(max(int(np.searchsorted(np.cumsum(levels), len(nodes) / 2)), 1), len(levels) - 2)
+        split(nodes[d < mid])
+        split(nodes[d > mid])
+        out.append(nodes[d == mid])
+
+    split(np.arange(G.shape[0]))
+    return np.concatenate(out)
+
+
+def pattern_piece(name, K, build):
+    """``build(K)`` kept in :data:`PATTERNS` under K's sparsity pattern (CSR/CSC arrays)."""
+    return PATTERNS.get(name, fingerprint(K.shape, K.indptr, K.indices), lambda: build(K))
+
+
+class SuperLUFactor:
+    def __init__(self, K):
+        K = sp.csc_matrix(K)
+        try:
+            # Symmetric mode: diagonal pivots in SuperLU's minimum-degree ordering of K + Kᵀ.
+            # Not our nested dissection: it has less fill on closed surfaces, but SuperLU's
+            # supernodes degrade in it on bars and flat sheets by more than the fill saves
+            # (bench/results/backends.md).
+            self._lu = spla.splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                                 options=dict(SymmetricMode=True))
+        except RuntimeError as exc:
+            raise SingularMatrix(str(exc)) from None
+
+    def solve(self, b):
+        x = self._lu.solve(np.asarray(b, dtype=np.float64))
+        if not np.all(np.isfinite(x)):
+            raise SingularMatrix("matrix is numerically singular")
+        return x
+
+
+def cholmod_import_error():
+    """None when CHOLMOD imports (SuiteSparse, bundled in PyPI ``cvxopt``), else the reason."""
+    try:
+        import cvxopt.cholmod  # noqa: F401
+    except Exception as exc:  # ImportError, or a broken binary wheel
+        return f"cvxopt is not importable ({type(exc).__name__}: {exc}); pip install cvxopt"
+    return None
+
+
+class _CholmodPattern:
+    """What a CHOLMOD factorization needs from the pattern of a symmetric CSC matrix: the
+    entries of its lower triangle, a cvxopt matrix of that pattern whose values are replaced
+    per factorization, and the nested-dissection ordering (less fill than CHOLMOD's own AMD on
+    shell stiffness matrices, see :func:`nested_dissection`)."""
+
+    def __init__(self, K):
+        from cvxopt import matrix, spmatrix
+
+        n = K.shape[0]
+        cols = np.repeat(np.arange(n), np.diff(K.indptr))
+        self.lower = K.indices >= cols
+
+        def ints(a):  # cvxopt's 'i' is a C long: 32 bits on Windows
+            return matrix(a.tolist(), tc="i")
+
+        self.matrix = spmatrix(K.data[self.lower].tolist(), ints(K.indices[self.lower]),
+                               ints(cols[self.lower]), (n, n))
+        self.perm = ints(pattern_piece("ordering", K, nested_dissection))
+        self.lock = threading.Lock()  # self.matrix holds one matrix's values at a time
+
+
+class CholmodFactor:
+    """Supernodal Cholesky of a symmetric K by CHOLMOD (through cvxopt) in our ordering. K that
+    is not positive definite is factored by SuperLU instead, the LU the python path uses, so
+    Newton sees the same directions on every path."""
+
+    def __init__(self, K):
+        from cvxopt import cholmod, matrix
+
+        if sp.isspmatrix_csr(K):  # symmetric: its CSR arrays are the CSC arrays of K (no copy)
+            K = sp.csc_matrix((K.data, K.indices, K.indptr), shape=K.shape)
+        K = sp.csc_matrix(K)
+        if not K.has_sorted_indices:
+            K = K.sorted_indices()
+        pattern = pattern_piece("cholmod_pattern", K, _CholmodPattern)
+        self._superlu = None
+        with pattern.lock:
+            pattern.matrix.V = matrix(K.data[pattern.lower])
+            self._chol = cholmod.symbolic(pattern.matrix, p=pattern.perm)
+            try:
+                cholmod.numeric(pattern.matrix, self._chol)
+            except ArithmeticError:
+                self._chol = None
+        if self._chol is None:
+            self._superlu = SuperLUFactor(K)
+
+    def solve(self, b):
+        if self._superlu is not None:
+            return self._superlu.solve(b)
+        from cvxopt import cholmod, matrix
+
+        b = np.asarray(b, dtype=np.float64)
+        x = matrix(np.asfortranarray(b.reshape(len(b), -1)))
+        cholmod.solve(self._chol, x)
+        x = np.array(x).reshape(b.shape)
+        if not np.all(np.isfinite(x)):
+            raise SingularMatrix("matrix is numerically singular")
+        return x
