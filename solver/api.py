@@ -8,7 +8,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import warm_start as warm
 from .backend import get_backend
+from .continuation import resumed
 from .equilibrium import rigid_gauge
 from .errors import SolverError
 from .gauss_newton import GaussNewton, Timings
@@ -243,8 +245,9 @@ class Problem:
             dofs = Dofs(n, fixed_mask, frames)
             return dofs, Shell(X, topology, dofs, self.thickness_start, settings.poisson)
 
+        # The shell's own thickness is that of its first solve: the loop takes each stage's
+        # thickness from it (Shell.with_thickness) and never changes it.
         self.dofs, self.shell = reuse.get("shell", self.shell_key, build)
-        self.shell.set_thickness(self.thickness_start)  # a kept shell ended its solve thinner
         self.C = self.dofs.x_to_free_rows(landmarks)
         self.weights = weights / weights.sum()
         self.sqrt_w = np.sqrt(settings.landmark_weight * self.weights)
@@ -321,7 +324,7 @@ def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, *,
     start = time.perf_counter()
     settings = settings or Settings()
     reuse = reuse if reuse is not None else Reuse()
-    kept = Counter(reuse.hits)
+    hits_before = Counter(reuse.hits)
     setup = prepare(vertices, triangles, landmarks, targets, fixed, settings, weights, reuse,
                     protect)
     gn, topology = setup.gn, setup.topology
@@ -335,7 +338,8 @@ def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, *,
     for b in setup.problem.bindings:
         bound[b.vertices] = True
     if warm_start is not None:
-        gn.resume(warm_start.alpha, warm_start.thickness, warm_start.beta, warm_start.spread)
+        gn.enter(resumed(gn.stage, settings, warm_start.alpha, warm_start.thickness,
+                         warm_start.beta, warm_start.spread))
         if warm_start.vertices is not None:
             if np.shape(warm_start.vertices) != vertices.shape:
                 raise SolverError(f"warm start has {len(warm_start.vertices)} vertices, the mesh has {len(vertices)}")
@@ -357,18 +361,22 @@ def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, *,
         if progress is not None:
             progress(iteration, output(x))
 
-    state, history, reason, converged, cancelled = gn.run(p0, X, report, _as_cancel(cancel), clock)
-    if state is None:
+    shell_key, backend = setup.problem.shell_key, setup.backend.name
+    kept_state = warm.find(reuse, warm.kept_key(shell_key, backend, gn.stage.thickness, p0,
+                                                None if warm_start is None else warm_start.vertices))
+    run = gn.run(p0, X, report, _as_cancel(cancel), clock, kept_state)
+    if run.state is None:
         out, p = vertices.copy(), p0
     else:
-        gn.keep(state)
-        out = output(gn.positions(state.x, state.motions))
-        p = state.p
+        out = output(gn.positions(run.state.x, run.state.motions))
+        p = run.state.p
+        warm.keep(reuse, warm.kept_key(shell_key, backend, run.stage.thickness, p, out), run.state)
     err = np.linalg.norm(out[landmarks] - targets, axis=1).max() * 100.0 / scale
-    plastic = PlasticState.from_array(p, gn.alpha, setup.problem.shell.thickness, out.copy(),
-                                      gn.beta, gn.spread)
-    for name, n in (reuse.hits - kept).items():
+    stage = run.stage
+    plastic = PlasticState.from_array(p, stage.alpha, stage.thickness, out.copy(), stage.beta,
+                                      stage.spread)
+    for name, n in (reuse.hits - hits_before).items():
         timings.count("reused_" + name, n)
-    return SolveResult(out, plastic, history, converged, cancelled, reason,
-                       setup.messages, float(err), time.perf_counter() - start, setup.backend.name,
+    return SolveResult(out, plastic, run.iterations, run.converged, run.cancelled, run.stop.value,
+                       setup.messages + run.messages, float(err), time.perf_counter() - start, setup.backend.name,
                        settings, dict(timings))

@@ -6,6 +6,7 @@ collinear anchors), :func:`rigid_gauge` pins exactly the remaining modes with a 
 gauge vertices in rotated frames; the outer problem gets the matching rigid DoFs (:class:`Rigid`).
 """
 
+import copy
 import logging
 import time
 from dataclasses import dataclass
@@ -142,10 +143,6 @@ def rigid_gauge(X, vertices, anchors, tol=1e-6):
     return pins, Rigid(vertices, o.copy(), np.eye(3), translations)
 
 
-class NewtonFailure(RuntimeError):
-    pass
-
-
 @dataclass
 class EquilibriumResult:
     x: np.ndarray
@@ -161,6 +158,12 @@ class Equilibrium:
     def __init__(self, shell, backend, timings, xtol=1e-9, max_iters=40):
         self.shell, self.backend, self.timings = shell, backend, timings
         self.xtol, self.max_iters = xtol, max_iters
+
+    def on(self, shell):
+        """This solver (same tolerances) for another shell, e.g. a thinner one."""
+        out = copy.copy(self)
+        out.shell = shell
+        return out
 
     def _derivatives(self, x, plastic, **kw):
         t0 = time.perf_counter()

@@ -15,24 +15,30 @@ product costs two solves with the factor of K. With few, G (3k rows) is formed b
 ``JᵀJ + A + μ' D_μ`` (μ' = μ rounded to a decade), so CG needs fewer products. A trial step runs an
 equilibrium solve warm-started from the linear predictor ``x̃ − K⁻¹ B z``; μ adapts to the ratio
 of actual to predicted decrease.
+
+The pieces beside this loop: :mod:`.step_control` (the LM step's linear algebra and the trust
+region), :mod:`.continuation` (the schedule of thickness, α, spread and β) and
+:mod:`.warm_start` (the starting equilibrium and motions, the kept final state).
 """
 
 import copy
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from enum import Enum
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.linalg import cho_factor, cho_solve
 
-from .factorization import SingularMatrix
+from . import warm_start
+from .continuation import first_stage, relaxed
 from .equilibrium import Equilibrium
 from .errors import SolverError
+from .factorization import SingularMatrix
 from .laplacian import bias_weights, plastic_laplacian
-from .locality import SPREAD
 from .plasticity import identity_plasticity
 from .reuse import fingerprint
+from .step_control import SplitFactor, Step, TrustRegion, objective, pcg, woodbury
 
 log = logging.getLogger(__name__)
 
@@ -40,8 +46,9 @@ PHI_FLOOR = 1e-20     # Φ of a normalized mesh below which only round-off is le
 STILL = 1e-6          # a step that would move no vertex more than this (diagonal 1) once the
                       # landmarks are reached is not taken: the shape is final
 FROZEN = 1e8          # bias on frozen DoFs in A: P⁻¹ then barely couples them to the free ones
-THINNING_NEWTON = 20  # Newton steps for the equilibrium of a thinner shell: it converges in ~8
-                      # (bunny), or creeps along a buckling mode (the tube: 60 steps, 22 s, fails)
+THINNING_NEWTON = 20  # Newton steps for the equilibrium of a thinner shell: one that converges
+                      # does so in a few; one creeping along a buckling mode would fail anyway,
+                      # and the thicker shell is kept instead
 
 
 @dataclass
@@ -79,46 +86,46 @@ class State:
         self.motions = motions
 
 
-class _SplitFactor:
-    """Factor of a regularizer-shaped (6m x 6m) matrix: stretch and rotation DoFs do not couple
-    (L transports U among stretches and θ among rotations), and the three rotation components
-    share one scalar m x m block. Factoring 3m + m unknowns instead of 6m saves most of the
-    time and memory."""
+class Stop(str, Enum):
+    """Why :meth:`GaussNewton.run` stopped (the value is the report's ``stop_reason``)."""
+    REACHED = "landmarks reached"
+    CONVERGED = "objective converged"          # stationary, or too little progress per iteration
+    NO_DECREASE = "no further decrease"        # μ grew past TrustRegion.MU_MAX
+    ITERATION_CAP = "iteration cap"
+    CANCELLED = "cancelled"
 
-    def __init__(self, backend, P):
-        m = P.shape[0] // 6
-        self.s = (6 * np.arange(m)[:, None] + np.arange(3)).ravel()
-        self.t = 6 * np.arange(m) + 3
-        self.stretch = backend.factor(P[self.s][:, self.s])
-        self.rotation = backend.factor(P[self.t][:, self.t])
-
-    def solve(self, b):
-        """P⁻¹ b for b (6m,) or (6m, c)."""
-        out = np.empty_like(b)
-        out[self.s] = self.stretch.solve(b[self.s])
-        m = len(self.t)
-        theta = b.reshape(m, 6, -1)[:, 3:]                       # (m, 3, c): 3c right-hand sides
-        out.reshape(m, 6, -1)[:, 3:] = self.rotation.solve(theta.reshape(m, -1)).reshape(theta.shape)
-        return out
+    @property
+    def converged(self):
+        return self in (Stop.REACHED, Stop.CONVERGED, Stop.NO_DECREASE)
 
 
 @dataclass
-class Step:
-    """A GN/LM step z = (zp, zr) with its predicted displacement dy = -K⁻¹B zp and linear model
-    r + τ Jz of the residual; :meth:`scaled` shortens it along the same direction."""
-    zp: np.ndarray
-    zr: np.ndarray
-    dy: np.ndarray
+class RunResult:
+    """What :meth:`GaussNewton.run` ends with: the last accepted ``state`` (None if cancelled
+    before the first equilibrium), the accepted ``iterations``, why it stopped, the
+    continuation ``stage`` reached and the ``messages`` it has for the user."""
+    state: State
+    iterations: list
+    stop: Stop
+    stage: object
+    messages: list = field(default_factory=list)
+
+    @property
+    def converged(self):
+        return self.stop.converged
+
+    @property
+    def cancelled(self):
+        return self.stop is Stop.CANCELLED
+
+
+@dataclass
+class _Accepted:
+    """A trial step that decreased Φ: the new state, its residual and Φ, the step."""
+    state: State
     residual: tuple
-    Jz: tuple
-
-    def predicted_decrease(self, tau=1.0):
-        model = sum(float((r + tau * j) @ (r + tau * j)) for r, j in zip(self.residual, self.Jz))
-        return GaussNewton.objective(self.residual) - model
-
-    def scaled(self, tau):
-        return Step(tau * self.zp, tau * self.zr, tau * self.dy, self.residual,
-                    tuple(tau * j for j in self.Jz))
+    phi: float
+    step: Step
 
 
 def _block_diagonal(blocks):
@@ -130,34 +137,9 @@ def _block_diagonal(blocks):
     return sp.csr_matrix((blocks.ravel(), (rows, cols)), shape=(3 * k, 3 * k))
 
 
-def _pcg(H, b, precond, tol, max_iters, cancel):
-    """Preconditioned CG for SPD H; stops at |r| <= tol |b| or max_iters (truncated Newton)."""
-    x = np.zeros_like(b)
-    r = b.copy()
-    z = precond(r)
-    d = z.copy()
-    rz = r @ z
-    b_norm = np.linalg.norm(b)
-    for it in range(1, max_iters + 1):
-        if cancel():
-            return None, it
-        Hd = H(d)
-        curvature = d @ Hd
-        if curvature <= 0:
-            break
-        a = rz / curvature
-        x += a * d
-        r -= a * Hd
-        if np.linalg.norm(r) <= tol * b_norm:
-            break
-        z = precond(r)
-        rz, rz_old = r @ z, rz
-        d = z + (rz / rz_old) * d
-    return x, it
-
-
 class GaussNewton:
-    """The outer Levenberg–Marquardt / Gauss-Newton loop over (p, rigid motions)."""
+    """The outer Levenberg–Marquardt / Gauss-Newton loop over (p, rigid motions), in the
+    continuation :class:`~.continuation.Stage` set by :meth:`enter`."""
 
     #: Landmark rows (3 per landmark) up to which a step may form J explicitly (see the module
     #: docstring). It does once the last implicit step took more CG products than J has rows:
@@ -168,18 +150,16 @@ class GaussNewton:
         self.pb, self.settings, self.backend, self.timings = problem, settings, backend, timings
         rest = problem.shell.rest
         self.p0 = identity_plasticity(len(rest.faces)).ravel()
-        self._reuse, self._metric_key = reuse, (problem.shell_key, settings.resolved("damping_l2"))
+        self._reuse = reuse
+        self._metric_key = fingerprint(problem.shell_key, settings.resolved("damping_l2"))
         self.L, self.D, self.LtL, self.M = reuse.get("metric", self._metric_key, self._metric)
         self.where = where = problem.locality
         self.free = where.free_dofs
         self.D_held = self.D * np.repeat(where.held, 6) + FROZEN * self.D * ~self.free
         self._locality_key = fingerprint(where.distance, where.radii, where.held, where.frozen)
-        self.alpha, self.beta, self.spread = settings.alpha, settings.resolved("beta"), 1.0
-        self._set_regularizer()
         self.eq = Equilibrium(problem.shell, backend, timings, max_iters=settings.max_newton)
-        # The last solve's final equilibrium (with its factor and B): a warm start from that
-        # solve's result begins exactly there, so its first Newton solve is skipped.
-        self._last = reuse.get("final", (problem.shell_key, backend.name), dict)
+        self.stage = None
+        self.enter(first_stage(settings, problem.thickness_start, problem.thickness))
         self._implicit_cg = 0                 # CG products of the last implicit step
 
     def _metric(self):
@@ -192,27 +172,16 @@ class GaussNewton:
         # edit mode, so damped steps stay near where the landmarks pull).
         return L, D, LtL, (LtL + self.settings.resolved("damping_l2") * sp.diags(D)).tocsr()
 
-    def _set_regularizer(self):
-        """A = αLᵀL + diag(β D_r + D_h) for the α, β and spread in use (continuation changes
-        them); D_r = D · relaxed(spread)."""
-        relaxed = np.repeat(self.where.relaxed(self.spread), 6)
-        self.bias = self.beta * self.D * relaxed + self.D_held
-        self.A = (self.alpha * self.LtL + sp.diags(self.bias)).tocsr()
-        # Factors of A + μ M per μ decade, kept for the next solve at the same α and bias.
-        self._precond = self._reuse.get(
-            "regularizer", (self._metric_key, self.backend.name, self.alpha, self.beta,
-                            self.spread, self._locality_key), dict)
-
-    def set_alpha(self, alpha):
-        """Smoothness weight in use; lowered during the solve while landmarks are not reached."""
-        self.alpha = alpha
-        self._set_regularizer()
-
-    def set_bias(self, beta, spread):
-        """Bias in use and the spread of its cheap region (``edit`` mode relaxes both while
-        landmarks are not reached)."""
-        self.beta, self.spread = beta, spread
-        self._set_regularizer()
+    def enter(self, stage):
+        """Iterate in ``stage`` from now on: its shell thickness and the regularizer
+        A = αLᵀL + diag(β D_r + D_h), D_r = D · relaxed(spread)."""
+        old, self.stage = self.stage, stage
+        if old is None or stage.thickness != old.thickness:
+            self.eq = self.eq.on(self.pb.shell.with_thickness(stage.thickness))
+        if old is None or (stage.alpha, stage.beta, stage.spread) != (old.alpha, old.beta, old.spread):
+            cheap = np.repeat(self.where.relaxed(stage.spread), 6)
+            self.bias = stage.beta * self.D * cheap + self.D_held
+            self.A = (stage.alpha * self.LtL + sp.diags(self.bias)).tocsr()
 
     # -- residual ------------------------------------------------------------------------------
 
@@ -224,16 +193,15 @@ class GaussNewton:
         return out
 
     def residual(self, p, x, motions):
+        """r = (r_ℓ (3k,), r_L (6m,), r_b (6m,)) of the module docstring at (p, x̃, motions)."""
         pb = self.pb
         y = self.positions(x, motions)
         r_l = pb.sqrt_w[:, None] * (y[pb.landmarks] - pb.targets)
-        r_L = np.sqrt(self.alpha) * (self.L @ p)
+        r_L = np.sqrt(self.stage.alpha) * (self.L @ p)
         r_b = np.sqrt(self.bias * self.free) * (p - self.p0)
         return r_l.ravel(), r_L, r_b
 
-    @staticmethod
-    def objective(residual):
-        return float(sum(r @ r for r in residual))
+    objective = staticmethod(objective)
 
     # -- linearization -----------------------------------------------------------------------
 
@@ -255,16 +223,20 @@ class GaussNewton:
 
     def _preconditioner(self, mu):
         """Factor of A + μ' M with μ' = μ rounded to a decade: CG absorbs the difference, and the
-        factor is reused while μ stays within the same decade."""
-        key = round(np.log10(mu))
-        if key not in self._precond:
-            if len(self._precond) >= 2:
-                self._precond.pop(next(iter(self._precond)))
+        factor is reused while μ stays within the same decade (and in the next solve at the same
+        α and bias)."""
+        decade = round(np.log10(mu))
+        st = self.stage
+        key = fingerprint(self._metric_key, self.backend.name, st.alpha, st.beta, st.spread,
+                          self._locality_key, decade)
+
+        def build():
             t0 = time.perf_counter()
-            self._precond[key] = _SplitFactor(self.backend, (self.A + 10.0 ** key * self.M).tocsr())
+            factor = SplitFactor(self.backend, (self.A + 10.0 ** decade * self.M).tocsr())
             self.timings.add("factor_regularizer", t0)
             self.timings.count("factor_regularizer")
-        return self._precond[key]
+            return factor
+        return self._reuse.get("regularizer", key, build)
 
     def _without_uniform_rotation(self, z, n_p):
         """z with the equal rotation of all faces of each part (area-weighted mean δθ) taken
@@ -292,21 +264,9 @@ class GaussNewton:
         r_l, r_L, r_b = residual
         grad = J_lT(r_l)
         n_p = len(self.p0)
-        grad[:n_p] += np.sqrt(self.alpha) * (self.L.T @ r_L) + np.sqrt(self.bias * self.free) * r_b
+        grad[:n_p] += np.sqrt(self.stage.alpha) * (self.L.T @ r_L) + np.sqrt(self.bias * self.free) * r_b
         grad[:n_p] *= self.free
         return grad
-
-    @staticmethod
-    def _woodbury(P, mu, J, n_p):
-        """v ↦ (D + JᵀJ)⁻¹ v with D = blockdiag(P, μ I) on (n_p + rigid) unknowns, by Woodbury:
-        D⁻¹ − W (I + J W)⁻¹ J D⁻¹, W = D⁻¹Jᵀ."""
-        W = np.vstack([P.solve(np.ascontiguousarray(J[:, :n_p].T)), J[:, n_p:].T / mu])
-        S = cho_factor(np.eye(len(J)) + J @ W)
-
-        def apply(v):
-            w = np.concatenate([P.solve(v[:n_p]), v[n_p:] / mu])
-            return w - W @ cho_solve(S, J @ w)
-        return apply
 
     def step(self, state, residual, mu, cancel):
         """Damped GN step by PCG (a :class:`Step`), or None if cancelled."""
@@ -315,7 +275,7 @@ class GaussNewton:
         Cq, Jr = self._landmark_operators(state)
         r_l, r_L, r_b = residual
         n_p, n_r = len(self.p0), pb.n_rigid
-        sa, sb = np.sqrt(self.alpha), np.sqrt(self.bias * self.free)
+        sa, sb = np.sqrt(self.stage.alpha), np.sqrt(self.bias * self.free)
         free = np.concatenate([self.free, np.ones(n_r, bool)])
         P = self._preconditioner(mu)
         t0 = time.perf_counter()
@@ -323,8 +283,8 @@ class GaussNewton:
         if explicit:
             J = np.hstack([-(B.T @ Kf.solve(Cq.T.toarray())).T, Jr]) * free  # (3k, 6m + n_rigid)
             J_l, J_lT = J.__matmul__, J.T.__matmul__
-            woodbury = self._woodbury(P, mu, J, n_p)
-            precond = lambda v: woodbury(v) * free  # noqa: E731
+            low_rank = woodbury(P, mu, J, n_p)
+            precond = lambda v: low_rank(v) * free  # noqa: E731
         else:
             J_l = lambda z: Cq @ -Kf.solve(B @ z[:n_p]) + Jr @ z[n_p:]  # noqa: E731
             J_lT = self._landmark_transpose(state, Cq, Jr)
@@ -341,7 +301,7 @@ class GaussNewton:
             return out * free
 
         grad = self.gradient(state, residual, J_lT)
-        z, iters = _pcg(H, -grad, precond, s.cg_tolerance, s.cg_max_iters, cancel)
+        z, iters = pcg(H, -grad, precond, s.cg_tolerance, s.cg_max_iters, cancel)
         self.timings.count("cg", iters)
         if explicit:
             self.timings.count("explicit_jacobian")
@@ -365,220 +325,155 @@ class GaussNewton:
         self.timings.add("linear_solves", t0)
         return step
 
-    def equilibrium(self, p, x_start, max_iters=None, cancel=None):
-        """Converged equilibrium (with factor and B) for p, or None."""
+    def equilibrium(self, p, x_start, max_iters=None, cancel=None, eq=None):
+        """Converged equilibrium (with factor and B) for p from x_start, or None; ``eq``: the
+        :class:`~.equilibrium.Equilibrium` to use (default: on the current stage's shell)."""
         plastic = self.pb.shell.forms(p.reshape(-1, 6), derivatives=True)
         try:
-            result = self.eq.solve(x_start, plastic, max_iters=max_iters, cancel=cancel)
+            result = (eq or self.eq).solve(x_start, plastic, max_iters=max_iters, cancel=cancel)
         except (SingularMatrix, FloatingPointError):
             result = None
         return result if result is not None and result.converged else None
 
     # -- main loop -----------------------------------------------------------------------------
 
-    def _kept_state(self, p, x_start):
-        """The kept final state if it is for this p and shell and x_start is its shape (to
-        round-off: a warm start passes the result's vertices back), else None."""
-        kept = self._last.get("final")
-        if kept is None:
-            return None
-        thickness, state = kept
-        if (thickness == self.pb.shell.thickness and np.array_equal(p, state.p)
-                and np.abs(self.positions(state.x, state.motions) - x_start).max() <= 1e-12):
-            self.timings.count("kept_equilibrium")
-            return state
-        return None
-
-    def keep(self, state):
-        """Keep ``state`` (with its factor) for a warm start from this solve's result."""
-        self._last["final"] = (self.pb.shell.thickness, state)
-
-    def initial_equilibrium(self, p, x_start, cancel):
-        """x̃(p) from x_start; when Newton cannot get there directly (a warm start far from the
-        rest shape), follow p0 + t (p − p0) with adaptive t steps."""
-        eq = self.equilibrium(p, x_start, cancel=cancel)
-        t, dt, x = 0.0, 0.25, x_start
-        while eq is None and not cancel() and dt >= 1 / 64:
-            t_try = min(1.0, t + dt)
-            trial = self.equilibrium(self.p0 + t_try * (p - self.p0), x, cancel=cancel)
-            if trial is None:
-                dt /= 2
-                continue
-            t, x, dt = t_try, trial.x, 2 * dt
-            if t == 1.0:
-                eq = trial
-        return eq
-
-    def initial_motions(self, x, start=None):
-        """``start`` (default: identities), then the shape-matching fit of each free component's
-        landmarks on top of it (``prealign``)."""
-        pb = self.pb
-        start = start or [(np.eye(3), np.zeros(3))] * len(pb.rigid)
-        if not self.settings.prealign:
-            return list(start)
-        motions = []
-        for g, (group, (Q0, t0)) in enumerate(zip(pb.rigid, start)):
-            mine = pb.landmark_group == g
-            moved = group.apply(x[pb.landmarks[mine]], (Q0, t0))
-            Q, t = group.fit(moved, pb.targets[mine], pb.weights[mine])
-            motions.append((Q @ Q0, Q @ t0 + t))  # the fit composed after start (same origin)
-        return motions
-
-    def run(self, p, x_start, progress, cancel, clock):
-        """Iterate from p. Returns (state, history, stop_reason, converged, cancelled)."""
+    def run(self, p, x_start, progress, cancel, clock, kept=None):
+        """Iterate from p (6m,) and positions x_start (n, 3) in the current stage, or from the
+        ``kept`` final state of an earlier solve (:mod:`.warm_start`). ``progress(iteration,
+        positions)`` after each accepted iteration; ``cancel()`` True stops. Returns a
+        :class:`RunResult`; raises SolverError when p has no equilibrium."""
         s, pb = self.settings, self.pb
-        state = self._kept_state(p, x_start)
-        if state is not None:
-            state = copy.copy(state)
-            state.motions = self.initial_motions(state.x, state.motions)
-        else:
-            eq = self.initial_equilibrium(p, x_start, cancel)
-            if eq is None:
-                if cancel():
-                    return None, [], "cancelled", False, True
-                raise SolverError("no elastic equilibrium for the starting plastic state "
-                                  "(Newton did not converge); try again without the warm start")
-            state = State(p, eq, self.initial_motions(eq.x))
-        motions = state.motions
-        res = self.residual(p, state.x, motions)
+        messages = []
+
+        def stop(why):
+            return RunResult(state, history, why, self.stage, messages)
+
+        state, history = self._start(p, x_start, kept, cancel), []
+        if state is None:
+            return stop(Stop.CANCELLED)
+        res = self.residual(p, state.x, state.motions)
         phi = self.objective(res)
-        history = [self._report(0, state, res, phi, 0.0, clock)]
-        progress(history[-1], self.positions(state.x, motions))
+        history.append(self._report(0, state, res, phi, 0.0, clock))
+        progress(history[-1], self.positions(state.x, state.motions))
         if self._done(history[-1], phi):                  # e.g. a warm start with the same targets
-            return state, history, "landmarks reached", True, False
-        mu, reach = s.damping, s.max_displacement
+            return stop(Stop.REACHED)
+        trust = TrustRegion(s.damping, s.max_displacement, s.max_displacement)
         for index in range(1, s.max_iters + 1):
-            final = self._landmarks_reached(history[-1]) and not self._thinner()
-            while True:
-                if cancel():
-                    return state, history, "cancelled", False, True
-                if mu > 1e12:
-                    return state, history, "no further decrease", True, False
-                step = self.step(state, res, mu, cancel)
-                if step is None:
-                    return state, history, "cancelled", False, True
-                moved = max(np.abs(step.dy).max(initial=0.0), np.abs(step.zr).max(initial=0.0))
-                if final and moved <= STILL:
-                    return state, history, "landmarks reached", True, False
-                if moved > reach:
-                    # Trust region on the predicted displacement: shorten the step rather than
-                    # pay an equilibrium solve for a move the linearization cannot carry.
-                    step = step.scaled(reach / moved)
-                    moved = reach
-                pred = step.predicted_decrease()
-                if pred <= 1e-14 * phi:                   # stationary: nothing left to gain
-                    return state, history, "objective converged", True, False
-                zp, zr, dy = step.zp, step.zr, step.dy
-                p_new = state.p + zp
-                motions_new, col = [], 0
-                for group, motion in zip(pb.rigid, state.motions):
-                    motions_new.append(group.update(motion, zr[col:col + group.size]))
-                    col += group.size
-                x_pred = pb.dofs.add(state.x, dy)
-                if not self.eq.valid(x_pred, state.x):
-                    x_pred = state.x
-                eq = self.equilibrium(p_new, x_pred, max_iters=s.trial_newton, cancel=cancel)
-                if eq is None:
-                    if cancel():
-                        return state, history, "cancelled", False, True
-                    log.debug("mu %.2e moved %.3f: trial equilibrium failed", mu, moved)
-                    mu, reach, final = mu * 4, 0.5 * moved, False
-                    continue
-                res_new = self.residual(p_new, eq.x, motions_new)
-                phi_new = self.objective(res_new)
-                rho = (phi - phi_new) / pred
-                log.debug("mu %.2e moved %.3f pred %.3e rho %.3f newton %d", mu, moved, pred, rho, eq.iterations)
-                if rho <= 1e-4:
-                    mu, reach, final = mu * 4, 0.5 * moved, False  # short steps prove nothing
-                    continue
-                if rho > 0.75:
-                    mu, reach = mu / 3, min(2 * reach, s.max_displacement)
-                elif rho < 0.25:
-                    mu *= 2
-                break
-            decrease = (phi - phi_new) / max(phi, 1e-300)
-            state = State(p_new, eq, motions_new)
-            res, phi = res_new, phi_new
-            history.append(self._report(index, state, res, phi, float(np.abs(zp).max()), clock))
+            final = self._landmarks_reached(history[-1]) and not self.stage.thinner
+            trial, trust = self._trial(state, res, phi, trust, final, cancel)
+            if isinstance(trial, Stop):
+                return stop(trial)
+            decrease = (phi - trial.phi) / max(phi, 1e-300)
+            state, res, phi = trial.state, trial.residual, trial.phi
+            history.append(self._report(index, state, res, phi, float(np.abs(trial.step.zp).max()), clock))
             progress(history[-1], self.positions(state.x, state.motions))
             reached = self._landmarks_reached(history[-1])
             if self._done(history[-1], phi):
-                return state, history, "landmarks reached", True, False
+                return stop(Stop.REACHED)
             tiny = phi <= 1e-16 * history[0].objective
-            if decrease < s.continuation or tiny:
-                # Continuation: a thick shell and a large α find the smooth, global deformation
-                # (e.g. uniform growth) without buckling on the way; when progress stalls, the
-                # shell is thinned toward `thickness`, then α lowered until the landmarks are
-                # reached (down to `alpha_min`).
-                changed = self._continue(state, reached, cancel)
+            if decrease < s.continuation or tiny:         # progress stalls: the next stage
+                stage, changed, notes = self._next_stage(state, reached, cancel)
+                self.enter(stage)
+                messages += notes
                 if changed is not None:
                     state = changed
                     res = self.residual(state.p, state.x, state.motions)
                     phi = self.objective(res)
                     continue
                 if reached or tiny or decrease < s.tolerance:
-                    return state, history, "landmarks reached" if reached else "objective converged", True, False
-        if self._landmarks_reached(history[-1]):
-            return state, history, "landmarks reached", True, False
-        return state, history, "iteration cap", False, False
+                    return stop(Stop.REACHED if reached else Stop.CONVERGED)
+        return stop(Stop.REACHED if self._landmarks_reached(history[-1]) else Stop.ITERATION_CAP)
 
-    def resume(self, alpha, thickness, beta=None, spread=None):
-        """Continue a previous solve's continuation (warm start): its α, β, spread and shell
-        thickness."""
-        if alpha is not None:
-            self.set_alpha(min(max(alpha, self.settings.alpha_min), self.alpha))
-        if self._relaxes() and (beta is not None or spread is not None):
-            beta = self.beta if beta is None else min(max(beta, self.settings.beta_min), self.beta)
-            self.set_bias(beta, max(spread or 1.0, 1.0))
-        if thickness is not None:
-            shell = self.pb.shell
-            shell.set_thickness(min(max(thickness, self.pb.thickness), shell.thickness))
-
-    def _relaxes(self):
-        """``edit`` mode: the bias is relaxed while landmarks are not reached."""
-        return self.settings.mode == "edit"
-
-    def _thinner(self):
-        return self.pb.shell.thickness > self.pb.thickness
-
-    def _continue(self, state, reached, cancel):
-        """Next continuation stage: a thinner shell, else, while landmarks are not reached, a
-        lower α, then (``edit``) a wider cheap region and a weaker bias. Returns the state to go
-        on from, or None when there is no stage left."""
-        s, shell = self.settings, self.pb.shell
-        while self._thinner():
-            h_old = shell.thickness
-            shell.set_thickness(max(h_old / 2, self.pb.thickness))
-            eq = self.equilibrium(state.p, state.x, max_iters=THINNING_NEWTON, cancel=cancel)
-            if eq is not None:
-                log.debug("thickness -> %.2e", shell.thickness)
-                return State(state.p, eq, state.motions)
-            shell.set_thickness(h_old)              # buckles when thinner: keep this shell
-            self.pb.thickness = h_old
-            self.pb.messages.append(f"shell kept at thickness {h_old:.4g}: a thinner one found no equilibrium")
-        if reached:
-            return None
-        if self.alpha > s.alpha_min:
-            self.set_alpha(max(self.alpha / 10, s.alpha_min))
-            log.debug("alpha -> %.1e", self.alpha)
+    def _start(self, p, x_start, kept, cancel):
+        """The state to iterate from: ``kept`` with its motions fitted again, else x̃(p) from
+        x_start. None if cancelled."""
+        if kept is not None:
+            self.timings.count("kept_equilibrium")
+            state = copy.copy(kept)
+            state.motions = self.initial_motions(state.x, state.motions)
             return state
-        if self._relaxes():
-            # The least plastic change that reaches the landmarks: let it spread farther from
-            # the pull, then weaken the bias, only while they are not reached.
-            if not self.where.covers(self.spread):
-                self.set_bias(self.beta, self.spread * SPREAD)
-                log.debug("spread -> %g", self.spread)
-                return state
-            if self.beta > s.beta_min:
-                self.set_bias(max(self.beta / 10, s.beta_min), self.spread)
-                log.debug("beta -> %.1e", self.beta)
-                return state
-        return None
+        eq = warm_start.initial_equilibrium(
+            lambda q, x, c: self.equilibrium(q, x, cancel=c), self.p0, p, x_start, cancel)
+        if eq is None:
+            if cancel():
+                return None
+            raise SolverError("no elastic equilibrium for the starting plastic state "
+                              "(Newton did not converge); try again without the warm start")
+        return State(p, eq, self.initial_motions(eq.x))
+
+    def initial_motions(self, x, start=None):
+        """Starting rigid motions at positions x (:func:`.warm_start.initial_motions`)."""
+        return warm_start.initial_motions(self.pb, self.settings.prealign, x, start)
+
+    def _trial(self, state, res, phi, trust, final, cancel):
+        """Steps from ``state``, shortened and damped by the trust region until one decreases Φ
+        (an :class:`_Accepted`), or the reason to stop (a :class:`Stop`); with the trust region
+        to go on with. ``final``: the landmarks are reached on the final shell, so a step that
+        barely moves the shape is not worth taking."""
+        s, pb = self.settings, self.pb
+        while True:
+            if cancel():
+                return Stop.CANCELLED, trust
+            if trust.exhausted:
+                return Stop.NO_DECREASE, trust
+            step = self.step(state, res, trust.mu, cancel)
+            if step is None:
+                return Stop.CANCELLED, trust
+            if final and step.moved <= STILL:
+                return Stop.REACHED, trust
+            step, moved = trust.clip(step)
+            pred = step.predicted_decrease()
+            if pred <= 1e-14 * phi:                   # stationary: nothing left to gain
+                return Stop.CONVERGED, trust
+            p_new = state.p + step.zp
+            motions_new, col = [], 0
+            for group, motion in zip(pb.rigid, state.motions):
+                motions_new.append(group.update(motion, step.zr[col:col + group.size]))
+                col += group.size
+            x_pred = pb.dofs.add(state.x, step.dy)
+            if not self.eq.valid(x_pred, state.x):
+                x_pred = state.x
+            eq = self.equilibrium(p_new, x_pred, max_iters=s.trial_newton, cancel=cancel)
+            if eq is None:
+                if cancel():
+                    return Stop.CANCELLED, trust
+                log.debug("mu %.2e moved %.3f: trial equilibrium failed", trust.mu, moved)
+                trust, final = trust.rejected(moved), False
+                continue
+            res_new = self.residual(p_new, eq.x, motions_new)
+            phi_new = self.objective(res_new)
+            rho = (phi - phi_new) / pred
+            log.debug("mu %.2e moved %.3f pred %.3e rho %.3f newton %d", trust.mu, moved, pred, rho,
+                      eq.iterations)
+            if not trust.accepts(rho):
+                trust, final = trust.rejected(moved), False
+                continue
+            return _Accepted(State(p_new, eq, motions_new), res_new, phi_new, step), trust.accepted(rho)
+
+    def _next_stage(self, state, reached, cancel):
+        """The next continuation stage (:mod:`.continuation`) from ``state``: a thinner shell
+        with its equilibrium, else, while the landmarks are not reached, lower weights. Returns
+        (stage, state to go on from or None when no stage is left, messages)."""
+        stage, notes = self.stage, []
+        while stage.thinner:
+            thinner = stage.halved()
+            eq = self.equilibrium(state.p, state.x, max_iters=THINNING_NEWTON, cancel=cancel,
+                                  eq=self.eq.on(self.pb.shell.with_thickness(thinner.thickness)))
+            if eq is not None:
+                log.debug("thickness -> %.2e", thinner.thickness)
+                return thinner, State(state.p, eq, state.motions), notes
+            notes.append(f"shell kept at thickness {stage.thickness:.4g}: a thinner one found no equilibrium")
+            stage = stage.kept_at(stage.thickness)    # buckles when thinner: keep this shell
+        nxt = None if reached else relaxed(stage, self.settings, self.where.covers)
+        if nxt is None:
+            return stage, None, notes
+        log.debug("stage -> %s", nxt)
+        return nxt, state, notes
 
     def _done(self, it, phi):
         """Nothing left to do: landmarks reached on the final shell and Φ at round-off level
         (Φ is scale-free: the mesh is normalized), or the landmarks met exactly."""
-        return (self._landmarks_reached(it) and not self._thinner()
+        return (self._landmarks_reached(it) and not self.stage.thinner
                 and (phi <= PHI_FLOOR or it.landmark_max * self.pb.to_diag100 <= 1e-9))
 
     def _landmarks_reached(self, it):

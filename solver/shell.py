@@ -11,6 +11,8 @@ gauge vertices may use a rotated frame so that pinning one or two of their coord
 exactly the rigid modes the anchors leave free (docs/design.md §6).
 """
 
+import copy
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -98,7 +100,7 @@ class Shell:
         self.dofs = dofs
         self.rest = RestGeometry(X, self.faces, self.neighbors)
         self.poisson = poisson
-        self.set_thickness(thickness)
+        self.thickness, self.material = thickness, StVK(thickness, poisson)
         m = len(self.faces)
         stencil = np.concatenate([self.faces, self.opposite], axis=1)       # (m, 6), -1 missing
         coord = np.where(stencil[:, :, None] >= 0, 3 * stencil[:, :, None] + np.arange(3), -1)
@@ -123,9 +125,13 @@ class Shell:
         self.B_pattern = _Pattern(rb.ravel(), cb.ravel(), (dofs.n_free, 6 * m))
         self._II_slots = [stencil_slots(e) for e in range(3)]
 
-    def set_thickness(self, thickness):
-        self.thickness = thickness
-        self.material = StVK(thickness, self.poisson)
+    def with_thickness(self, thickness):
+        """This shell with thickness h (a new object sharing the rest shape, DoFs and patterns)."""
+        if thickness == self.thickness:
+            return self
+        out = copy.copy(self)
+        out.thickness, out.material = thickness, StVK(thickness, self.poisson)
+        return out
 
     # -- per-element pieces ------------------------------------------------------------------
 

@@ -8,7 +8,8 @@ import scipy.sparse.linalg as spla
 from plastic_deform.solver import Settings
 from plastic_deform.solver.api import prepare
 from plastic_deform.solver.backend import PythonBackend
-from plastic_deform.solver.gauss_newton import State, _SplitFactor
+from plastic_deform.solver.gauss_newton import State
+from plastic_deform.solver.step_control import SplitFactor
 from plastic_deform.solver.plasticity import identity_plasticity
 
 from solver_meshes import grid
@@ -57,7 +58,7 @@ def test_split_regularizer_factor_solves_the_full_system():
     setup = prepare(X, F, [48], [X[48] + [0, 0, 0.3]], fixed=list(range(7)), settings=Settings(beta=1e-3))
     P = (setup.gn.A + 1e-3 * setup.gn.M).tocsr()
     b = np.random.default_rng(0).standard_normal(P.shape[0])
-    x = _SplitFactor(PythonBackend(), P).solve(b)
+    x = SplitFactor(PythonBackend(), P).solve(b)
     np.testing.assert_allclose(x, spla.spsolve(P.tocsc(), b), rtol=1e-6, atol=1e-6 * np.abs(x).max())
 
 
@@ -94,7 +95,7 @@ def test_split_regularizer_factor_solves_many_right_hand_sides():
     setup = prepare(X, F, [24], [X[24] + [0, 0, 0.3]], fixed=list(range(5)), settings=Settings())
     P = (setup.gn.A + 1e-2 * setup.gn.M).tocsr()
     b = np.random.default_rng(0).standard_normal((P.shape[0], 4))
-    x = _SplitFactor(PythonBackend(), P).solve(b)
+    x = SplitFactor(PythonBackend(), P).solve(b)
     np.testing.assert_allclose(x, spla.spsolve(P.tocsc(), b), rtol=1e-6, atol=1e-6 * np.abs(x).max())
 
 
