@@ -1,6 +1,7 @@
 """The solver's public entry point: :func:`solve` and the types it takes and returns."""
 
 import dataclasses
+import numbers
 import threading
 import time
 from collections import Counter
@@ -90,12 +91,20 @@ class Settings:
     backend: str = "auto"
 
     def __post_init__(self):
+        """The one check of settings on the solver side (the command line and the add-on rely
+        on it): each field has its default's type (None allowed where the default is None),
+        the mode is known and weights are numbers >= 0."""
+        for f in dataclasses.fields(self):
+            value, kind = getattr(self, f.name), _FIELD_TYPES[f.name]
+            if value is None and f.default is None:
+                continue
+            if isinstance(value, bool) != (kind is bool) or not isinstance(value, _ACCEPTS[kind]):
+                raise SolverError(f"setting {f.name!r} must be a {kind.__name__}, got {value!r}")
         if self.mode not in MODE_DEFAULTS:
             raise SolverError(f"unknown mode {self.mode!r}: 'edit' or 'grow'")
         for name in ("beta", "beta_min", "falloff", "alpha", "alpha_min", "damping_l2"):
             value = getattr(self, name)
-            if value is not None and not (isinstance(value, (int, float)) and np.isfinite(value)
-                                          and value >= 0):
+            if value is not None and not (np.isfinite(value) and value >= 0):
                 raise SolverError(f"setting {name!r} must be a number >= 0, got {value!r}")
 
     def resolved(self, name):
@@ -110,8 +119,16 @@ class Settings:
     def replace(self, **changes):
         unknown = set(changes) - set(self.field_names())
         if unknown:
-            raise SolverError(f"unknown settings: {', '.join(sorted(unknown))}")
+            raise SolverError(f"unknown settings: {', '.join(sorted(unknown))}; "
+                              f"valid: {', '.join(self.field_names())}")
         return dataclasses.replace(self, **changes)
+
+
+#: The type each setting has (that of its default; float where the default is None), and the
+#: values accepted for it (numpy scalars too).
+_FIELD_TYPES = {f.name: type(f.default) if f.default is not None else float
+                for f in dataclasses.fields(Settings)}
+_ACCEPTS = {bool: bool, int: numbers.Integral, float: numbers.Real, str: str}
 
 
 @dataclass
@@ -174,9 +191,10 @@ class SolveResult:
         }
 
 
-class Problem:
+class NormalizedProblem:
     """One solve's fixed data on the normalized mesh: DoFs with anchors and gauges, the shell,
-    landmark selection and weights, and the rigid DoFs of components the anchors do not pin."""
+    landmark selection and weights, and the rigid DoFs of components the anchors do not pin.
+    (The add-on's ``operators.data.Problem`` is another thing: a Blender object's gathered input.)"""
 
     def __init__(self, X, topology, landmarks, targets, weights, fixed, settings, scale, messages,
                  reuse, protect):
@@ -270,7 +288,7 @@ class Setup:
     topology: object
     center: np.ndarray
     scale: float
-    problem: Problem
+    problem: NormalizedProblem
     gn: GaussNewton
     backend: object
     messages: list
@@ -300,8 +318,8 @@ def prepare(vertices, triangles, landmarks, targets, fixed=(), settings=None, we
     center, scale = (lo + hi) / 2, float(np.linalg.norm(hi - lo))
     X = (vertices - center) / scale
     X[~topology.referenced] = 0.0
-    problem = Problem(X, topology, landmarks, (targets - center) / scale, weights, fixed, settings,
-                      scale, messages, reuse, protect)
+    problem = NormalizedProblem(X, topology, landmarks, (targets - center) / scale, weights, fixed,
+                                settings, scale, messages, reuse, protect)
     gn = GaussNewton(problem, settings, backend, Timings(), reuse)
     return Setup(vertices, landmarks, targets, topology, center, scale, problem, gn, backend, messages)
 

@@ -40,6 +40,7 @@ import threading
 
 import numpy as np
 
+from .api import Settings, solve
 from .errors import SolverError
 from .mesh import check_landmarks, read_mesh, triangulate, write_obj, write_off
 
@@ -61,13 +62,6 @@ FLAG_SETTINGS = {
 
 class InputError(ValueError):
     """Bad command-line input (files, JSON structure, settings)."""
-
-
-def _load_api():
-    """``(solve, Settings)`` from :mod:`plastic_deform.solver`; a function so tests can substitute."""
-    from . import Settings, solve
-
-    return solve, Settings
 
 
 class _Parser(argparse.ArgumentParser):
@@ -198,58 +192,15 @@ def load_landmarks(path):
 # settings
 
 
-def _setting_names(settings_cls):
-    if hasattr(settings_cls, "field_names"):
-        return list(settings_cls.field_names())
-    return [f.name for f in dataclasses.fields(settings_cls)]
-
-
-def _check_type(name, value, default):
-    """Reject values whose JSON type cannot match the field's default."""
-    if isinstance(default, bool):
-        ok = isinstance(value, bool)
-    elif isinstance(default, int):
-        ok = _is_int(value)
-    elif isinstance(default, float):
-        ok = _is_number(value)
-    elif isinstance(default, str):
-        ok = isinstance(value, str)
-    else:
-        ok = True
-    if not ok:
-        raise InputError(
-            f"setting {name!r} must be a {type(default).__name__}, got {json.dumps(value)}"
-        )
-
-
-def make_settings(settings_cls, json_settings, overrides):
-    """``settings_cls(**json_settings | overrides)`` with name and type checks."""
-    names = _setting_names(settings_cls)
-    unknown = [k for k in json_settings if k not in names]
-    if unknown:
-        raise InputError(
-            f"unknown setting{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))}; "
-            f"valid: {', '.join(names)}"
-        )
-    defaults = {}
-    for f in dataclasses.fields(settings_cls) if dataclasses.is_dataclass(settings_cls) else ():
-        if f.default is not dataclasses.MISSING:
-            defaults[f.name] = f.default
-    for name, value in json_settings.items():
-        if name in defaults:
-            _check_type(name, value, defaults[name])
+def make_settings(json_settings, overrides):
+    """:class:`~.api.Settings` from the JSON settings with the flags that are given on top;
+    :class:`~.api.Settings` checks names and values (InputError with its message)."""
     values = dict(json_settings)
-    for flag, value in overrides.items():
-        if value is None:
-            continue
-        field = FLAG_SETTINGS[flag]
-        if field not in names:
-            raise InputError(f"--{flag.replace('_', '-')} is not supported by this solver (no setting {field!r})")
-        values[field] = value
+    values.update({FLAG_SETTINGS[flag]: value for flag, value in overrides.items() if value is not None})
     try:
-        return settings_cls(**values)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"bad settings: {exc}") from exc
+        return Settings().replace(**values)
+    except SolverError as exc:
+        raise InputError(str(exc)) from exc
 
 
 # ---------------------------------------------------------------------------------------------
@@ -357,9 +308,7 @@ def run_solve(args, err=sys.stderr):
     # Fail fast on landmark problems (solve() checks again, along with the mesh).
     check_landmarks(len(vertices), landmarks, targets, fixed, weights, referenced=referenced)
 
-    solve, settings_cls = _load_api()
-    overrides = {k: getattr(args, k) for k in FLAG_SETTINGS}
-    settings = make_settings(settings_cls, json_settings, overrides)
+    settings = make_settings(json_settings, {k: getattr(args, k) for k in FLAG_SETTINGS})
     header = [
         f"{args.mesh}: {len(vertices)} vertices, {len(triangles)} triangles"
         f"{f' ({len(polygons)} polygons)' if len(polygons) != len(triangles) else ''}; "
@@ -387,7 +336,7 @@ def run_solve(args, err=sys.stderr):
             np.asarray(targets, dtype=np.float64).reshape(-1, 3), **kwargs,
         )
     say_header()
-    for message in getattr(result, "messages", None) or ():
+    for message in result.messages:
         say(f"note: {_one_line(message)}")
 
     new_vertices = np.asarray(result.vertices, dtype=np.float64)
@@ -400,30 +349,24 @@ def run_solve(args, err=sys.stderr):
     if args.report is not None:
         report = dict(result.as_report())
         extra = {
-            "stop_reason": getattr(result, "stop_reason", None),
-            "messages": list(getattr(result, "messages", None) or []),
-            "settings": settings,
             "mesh": os.fspath(args.mesh),
             "landmarks_file": os.fspath(args.landmarks),
             "n_vertices": len(vertices),
             "n_triangles": len(triangles),
             "n_polygons": len(polygons),
         }
-        for key, value in extra.items():
-            report.setdefault(key, value)
+        report.update(extra)
     write_outputs(out_path, new_vertices, polygons, args.report, report)
 
-    n_it = len(getattr(result, "iterations", ()) or ())
-    state = "cancelled" if getattr(result, "cancelled", False) else (
-        "converged" if getattr(result, "converged", False) else "not converged")
-    reason = getattr(result, "stop_reason", None)
+    state = "cancelled" if result.cancelled else "converged" if result.converged else "not converged"
+    reason = result.stop_reason
     say(
-        f"{state}{f' ({reason})' if reason and reason != state else ''} after {n_it} iterations, "
-        f"landmark error {_fmt(getattr(result, 'landmark_error_diag100', float('nan')), '.4g')} "
-        f"(bounding-box diagonal 100), {_fmt(getattr(result, 'total_seconds', float('nan')), '.2f')} s; "
-        f"wrote {out_path}{f' and {args.report}' if args.report else ''}"
+        f"{state}{f' ({reason})' if reason and reason != state else ''} after "
+        f"{len(result.iterations)} iterations, landmark error "
+        f"{_fmt(result.landmark_error_diag100, '.4g')} (bounding-box diagonal 100), "
+        f"{_fmt(result.total_seconds, '.2f')} s; wrote {out_path}{f' and {args.report}' if args.report else ''}"
     )
-    return EXIT_INTERRUPTED if getattr(result, "cancelled", False) else EXIT_OK
+    return EXIT_INTERRUPTED if result.cancelled else EXIT_OK
 
 
 @contextlib.contextmanager

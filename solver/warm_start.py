@@ -16,7 +16,7 @@ KEPT = "final"
 
 
 def kept_key(shell_key, backend, thickness, p, vertices):
-    """The inputs a final state is valid for: the shell (``Problem.shell_key``), the backend
+    """The inputs a final state is valid for: the shell (``NormalizedProblem.shell_key``), the backend
     (its factor), the thickness h, p (6m,) and the vertices (n, 3) the solve returned, exactly;
     None without vertices (a warm start that does not say where it is)."""
     if vertices is None:

@@ -36,10 +36,9 @@ importlib.import_module(name + ".worker").main()
 """
 
 
-# glibc malloc hands arrays above 32 MB (a Newton step's per-element Hessians at 20k triangles)
-# back to the kernel on free, so every step faults their pages in again: a quarter of a drag's
-# assembly time. Solver processes keep their heap instead (the peak is unchanged; non-glibc
-# platforms ignore these).
+# glibc malloc hands large arrays (above 32 MB, e.g. a Newton step's per-element Hessians on a
+# big mesh) back to the kernel on free, so every step faults their pages in again. Solver
+# processes keep their heap instead (the peak is unchanged; non-glibc platforms ignore these).
 ALLOCATOR_ENV = {"MALLOC_MMAP_MAX_": "0", "MALLOC_TRIM_THRESHOLD_": str(1 << 40)}
 
 

@@ -1,10 +1,9 @@
 """Command line (solver/cli.py): argument and JSON handling, error paths, outputs.
 
-In-process tests substitute a tiny fake for the solver API (``cli._load_api``), so they test the
+In-process tests substitute a tiny fake for ``cli.solve``, so they test the
 command line alone; test_cli_e2e.py runs the real solver in a subprocess.
 """
 
-import dataclasses
 import io
 import json
 import signal
@@ -14,7 +13,8 @@ import sys
 import numpy as np
 import pytest
 
-from plastic_deform.solver import cli
+from plastic_deform.solver import PlasticState, Settings, SolveResult, cli
+from plastic_deform.solver.gauss_newton import Iteration
 from plastic_deform.solver.errors import MeshError
 from plastic_deform.solver.mesh import read_mesh, write_obj
 
@@ -23,57 +23,7 @@ ITERATION_KEYS = {"index", "objective", "landmark_rms", "landmark_max", "step", 
 
 
 # ---------------------------------------------------------------------------------------------
-# a fake solver API (test only)
-
-
-@dataclasses.dataclass
-class FakeSettings:
-    alpha: float = 1.0
-    beta: float = 0.01
-    thickness: float = 0.01
-    max_iters: int = 50
-    backend: str = "auto"
-    line_search: bool = True
-
-    def __post_init__(self):
-        if self.alpha < 0:
-            raise ValueError("alpha must be >= 0")
-
-
-@dataclasses.dataclass
-class FakeIteration:
-    index: int
-    objective: float
-    landmark_rms: float
-    landmark_max: float
-    step: float
-    seconds: float
-
-    def as_dict(self):
-        return dataclasses.asdict(self)
-
-
-@dataclasses.dataclass
-class FakeResult:
-    vertices: np.ndarray
-    iterations: list
-    converged: bool = True
-    cancelled: bool = False
-    messages: list = dataclasses.field(default_factory=lambda: ["3 vertices unreferenced"])
-    landmark_error_diag100: float = 0.1
-    total_seconds: float = 0.5
-    backend: str = "python"
-    stop_reason: str = "landmark tolerance"
-
-    def as_report(self):
-        return {
-            "iterations": [it.as_dict() for it in self.iterations],
-            "landmark_error_diag100": self.landmark_error_diag100,
-            "total_seconds": self.total_seconds,
-            "backend": self.backend,
-            "converged": self.converged,
-            "cancelled": self.cancelled,
-        }
+# a fake solve (test only): the real Settings and SolveResult, no solver
 
 
 class FakeAPI:
@@ -91,26 +41,28 @@ class FakeAPI:
             raise self.raise_error
         out = np.array(vertices, dtype=float)
         out[landmarks] = targets
-        its = [FakeIteration(i, 1.0 / (i + 1), 0.1, np.float64(0.2), 1.0, 0.01) for i in range(3)]
+        its = [Iteration(i, 1.0 / (i + 1), 0.1, np.float64(0.2), 1.0, 0.01) for i in range(3)]
+
+        def result(n, cancelled=False):
+            return SolveResult(out, PlasticState.identity(len(triangles)), its[:n], not cancelled,
+                               cancelled, "cancelled" if cancelled else "landmark tolerance",
+                               ["3 vertices unreferenced"], 0.1, 0.5, "python", settings)
+
         for i, it in enumerate(its):
             progress(it, out)
             for _ in range(self.interrupts if i == 0 else 0):
                 signal.raise_signal(signal.SIGINT)
             if cancel is not None and cancel.is_set():
-                return FakeResult(vertices=out, iterations=its[: i + 1], converged=False, cancelled=True,
-                                  stop_reason="cancelled")
+                return result(i + 1, cancelled=True)
         if self.bad_vertices:
             out[0, 0] = np.nan
-        return FakeResult(vertices=out, iterations=its)
-
-    def load(self):
-        return self.solve, FakeSettings
+        return result(len(its))
 
 
 @pytest.fixture
 def fake(monkeypatch):
     api = FakeAPI()
-    monkeypatch.setattr(cli, "_load_api", api.load)
+    monkeypatch.setattr(cli, "solve", api.solve)
     return api
 
 
@@ -209,7 +161,7 @@ def test_defaults_and_weights(case, fake):
     code, err = run(["solve", case["mesh"], case["lm"], "-o", case["out"]])
     assert code == 0, err
     (call,) = fake.calls
-    assert call["settings"] == FakeSettings()
+    assert call["settings"] == Settings()
     assert call["weights"].tolist() == [3.0, 1.0]
     assert list(call["fixed"]) == []
 
@@ -248,13 +200,13 @@ def test_overwrites_existing_output(case, fake):
     "data, pattern",
     [
         ({"landmarks": [{"vertex": 15, "target": [1, 1, 0]}], "settings": {"alpah": 1}},
-         "unknown setting 'alpah'; valid: alpha, beta"),
+         "unknown settings: alpah; valid: alpha, alpha_min"),
         ({"landmarks": [{"vertex": 15, "target": [1, 1, 0]}], "settings": {"alpha": "big"}},
          "setting 'alpha' must be a float"),
         ({"landmarks": [{"vertex": 15, "target": [1, 1, 0]}], "settings": {"max_iters": 2.5}},
          "setting 'max_iters' must be a int"),
         ({"landmarks": [{"vertex": 15, "target": [1, 1, 0]}], "settings": {"alpha": -1}},
-         "bad settings: alpha must be >= 0"),
+         "setting 'alpha' must be a number >= 0"),
         ({"landmarks": [{"vertex": 15, "target": [1, 1, 0]}], "settings": [1]},
          "\"settings\" must be an object"),
         ({"fixed": [1]}, "missing \"landmarks\""),
@@ -318,7 +270,7 @@ def test_malformed_mesh(case, fake):
 
 def test_solver_error_writes_nothing(case, monkeypatch):
     api = FakeAPI(raise_error=MeshError("2 non-manifold edges: (0, 1), (1, 2)", edges=[[0, 1], [1, 2]]))
-    monkeypatch.setattr(cli, "_load_api", api.load)
+    monkeypatch.setattr(cli, "solve", api.solve)
     case["out"].write_text("old\n")
     code, err = run(["solve", case["mesh"], case["lm"], "-o", case["out"], "--report", case["report"]])
     assert code == 2 and err.splitlines() == ["error: 2 non-manifold edges: (0, 1), (1, 2)"]
@@ -328,14 +280,14 @@ def test_solver_error_writes_nothing(case, monkeypatch):
 
 def test_solver_returning_nan_writes_nothing(case, monkeypatch):
     api = FakeAPI(bad_vertices=True)
-    monkeypatch.setattr(cli, "_load_api", api.load)
+    monkeypatch.setattr(cli, "solve", api.solve)
     code, err = run(["solve", case["mesh"], case["lm"], "-o", case["out"], "-q", "--report", case["report"]])
     assert_failed(case, code, err, "non-finite")
 
 
 def test_interrupt(case, monkeypatch):
     api = FakeAPI(raise_error=KeyboardInterrupt())
-    monkeypatch.setattr(cli, "_load_api", api.load)
+    monkeypatch.setattr(cli, "solve", api.solve)
     code, err = run(["solve", case["mesh"], case["lm"], "-o", case["out"], "-q"])
     assert code == 130 and err.strip() == "error: interrupted; nothing written"
     assert not case["out"].exists()
@@ -343,7 +295,7 @@ def test_interrupt(case, monkeypatch):
 
 def test_ctrl_c_cancels_and_writes_best_iterate(case, monkeypatch):
     api = FakeAPI(interrupts=1)
-    monkeypatch.setattr(cli, "_load_api", api.load)
+    monkeypatch.setattr(cli, "solve", api.solve)
     before = signal.getsignal(signal.SIGINT)
     code, err = run(["solve", case["mesh"], case["lm"], "-o", case["out"], "--report", case["report"]])
     assert code == 130
@@ -356,7 +308,7 @@ def test_ctrl_c_cancels_and_writes_best_iterate(case, monkeypatch):
 
 def test_second_ctrl_c_aborts(case, monkeypatch):
     api = FakeAPI(interrupts=2)
-    monkeypatch.setattr(cli, "_load_api", api.load)
+    monkeypatch.setattr(cli, "solve", api.solve)
     code, err = run(["solve", case["mesh"], case["lm"], "-o", case["out"], "--report", case["report"]])
     assert code == 130 and err.splitlines()[-1] == "error: interrupted; nothing written"
     assert not case["out"].exists() and not case["report"].exists()

@@ -102,14 +102,14 @@ def test_settings_against_real_api():
     from plastic_deform.solver import cli
 
     flags = {"alpha": 2.0, "beta": None, "thickness": 0.02, "max_iters": 5, "backend": "python"}
-    s = cli.make_settings(Settings, {"beta": 0, "poisson": 0.25, "alpha": 7.0}, flags)
+    s = cli.make_settings({"beta": 0, "poisson": 0.25, "alpha": 7.0}, flags)
     assert (s.alpha, s.beta, s.thickness, s.max_iters, s.backend, s.poisson) == (2.0, 0, 0.02, 5, "python", 0.25)
     for name in cli.FLAG_SETTINGS.values():  # every command-line flag maps to a real setting
         assert name in Settings.field_names()
-    with pytest.raises(cli.InputError, match="unknown setting 'h'"):
-        cli.make_settings(Settings, {"h": 0.01}, {})
+    with pytest.raises(cli.InputError, match="unknown settings: h"):
+        cli.make_settings({"h": 0.01}, {})
     with pytest.raises(cli.InputError, match="setting 'prealign' must be a bool"):
-        cli.make_settings(Settings, {"prealign": 1}, {})
+        cli.make_settings({"prealign": 1}, {})
 
 
 def test_ctrl_c_returns_best_iterate(repo_root, tmp_path):
