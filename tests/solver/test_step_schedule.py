@@ -1,0 +1,62 @@
+"""The pieces around the outer loop, alone: continuation stages, the trust region and the cache
+rule of solver/reuse.py."""
+
+import numpy as np
+
+from plastic_deform.solver import Settings
+from plastic_deform.solver.continuation import first_stage, relaxed, resumed
+from plastic_deform.solver.reuse import Reuse, fingerprint
+from plastic_deform.solver.step_control import Step, TrustRegion
+
+
+def test_continuation_thins_then_lowers_alpha_then_spreads_then_lowers_beta():
+    s = Settings(alpha=1e-6, alpha_min=1e-7, beta=0.1, beta_min=0.01)
+    stage = first_stage(s, thickness_start=0.04, thickness=0.01)
+    assert stage.thinner and stage.halved().thickness == 0.02
+    assert stage.halved().halved().halved().thickness == 0.01      # not below the final shell
+    assert not stage.kept_at(0.04).thinner                          # a shell that buckles thinner
+    schedule, covers = [], lambda spread: spread > 5
+    while stage is not None:
+        schedule.append((stage.alpha, stage.spread, stage.beta))
+        stage = relaxed(stage, s, covers)
+    assert schedule == [(1e-6, 1, 0.1), (1e-7, 1, 0.1), (1e-7, 3, 0.1), (1e-7, 9, 0.1), (1e-7, 9, 0.01)]
+    assert relaxed(first_stage(s.replace(mode="grow"), 0.01, 0.01), s.replace(mode="grow", alpha_min=1e-6),
+                   covers) is None                                  # grow mode keeps its bias
+
+
+def test_resume_never_goes_past_the_floors_nor_back():
+    s = Settings(alpha=1e-6, alpha_min=1e-7, beta=0.1, beta_min=0.01)
+    start = first_stage(s, 0.04, 0.01)
+    stage = resumed(start, s, alpha=1e-9, thickness=0.001, beta=1.0, spread=0.5)
+    assert (stage.alpha, stage.thickness, stage.beta, stage.spread) == (1e-7, 0.01, 0.1, 1.0)
+    assert resumed(start, s, thickness=1.0).thickness == 0.04
+
+
+def test_trust_region_shortens_and_adapts():
+    step = Step(np.ones(2), np.zeros(0), np.array([0.0, 2.0]), (np.ones(2),), (-np.ones(2),))
+    trust = TrustRegion(mu=1.0, reach=0.5, max_reach=0.5)
+    short, moved = trust.clip(step)
+    assert moved == 0.5 and np.allclose(short.dy, [0, 0.5]) and short.predicted_decrease() > 0
+    assert trust.rejected(0.5) == TrustRegion(4.0, 0.25, 0.5)
+    assert trust.rejected(0.5).accepted(0.9) == TrustRegion(4.0 / 3, 0.5, 0.5)
+    assert trust.accepted(0.1).mu == 2.0 and trust.accepted(0.5) == trust
+    assert not TrustRegion.accepts(1e-5) and TrustRegion(1e13, 1, 1).exhausted
+
+
+def test_cache_hands_a_piece_back_only_for_its_inputs():
+    reuse, built = Reuse(), []
+
+    def build(tag):
+        return lambda: built.append(tag) or tag
+
+    key = fingerprint(np.arange(3.0), "python", 0.5)
+    assert reuse.get("metric", key, build("a")) == "a"
+    assert reuse.get("metric", fingerprint(np.arange(3.0), "python", 0.5), build("b")) == "a"
+    assert reuse.get("metric", fingerprint(np.arange(3), "python", 0.5), build("c")) == "c"  # dtype
+    assert reuse.get("metric", key, build("d")) == "d"      # one kept: "a" was dropped for "c"
+    for decade in (1, 2, 1, 3):                             # two kept: the oldest goes first
+        reuse.get("regularizer", decade, build(decade))
+    assert built == ["a", "c", "d", 1, 2, 3] and reuse.find("regularizer", 1) is None
+    assert reuse.find("final", "x") is None
+    reuse.keep("final", "x", "state")
+    assert reuse.find("final", "x") == "state" and reuse.hits["final"] == 1
