@@ -379,9 +379,10 @@ def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, *,
         if progress is not None:
             progress(iteration, output(x))
 
+    # A warm start from the last result on this shell begins at its kept final state.
     shell_key, backend = setup.problem.shell_key, setup.backend.name
-    kept_state = warm.find(reuse, warm.kept_key(shell_key, backend, gn.stage.thickness, p0,
-                                                None if warm_start is None else warm_start.vertices))
+    start_vertices = None if warm_start is None else warm_start.vertices
+    kept_state = warm.find(reuse, warm.kept_key(shell_key, backend, gn.stage.thickness, p0, start_vertices))
     run = gn.run(p0, X, report, _as_cancel(cancel), clock, kept_state)
     if run.state is None:
         out, p = vertices.copy(), p0
@@ -396,5 +397,5 @@ def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, *,
     for name, n in (reuse.hits - hits_before).items():
         timings.count("reused_" + name, n)
     return SolveResult(out, plastic, run.iterations, run.converged, run.cancelled, run.stop.value,
-                       setup.messages + run.messages, float(err), time.perf_counter() - start, setup.backend.name,
-                       settings, dict(timings))
+                       setup.messages + run.messages, float(err), time.perf_counter() - start,
+                       backend, settings, dict(timings))
