@@ -1,6 +1,7 @@
 """The solver's public entry point: :func:`solve` and the types it takes and returns."""
 
 import dataclasses
+import numbers
 import threading
 import time
 from collections import Counter
@@ -8,7 +9,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import warm_start as warm
 from .backend import get_backend
+from .continuation import resumed
 from .equilibrium import rigid_gauge
 from .errors import SolverError
 from .gauss_newton import GaussNewton, Timings
@@ -88,12 +91,20 @@ class Settings:
     backend: str = "auto"
 
     def __post_init__(self):
+        """The one check of settings on the solver side (the command line and the add-on rely
+        on it): each field has its default's type (None allowed where the default is None),
+        the mode is known and weights are numbers >= 0."""
+        for f in dataclasses.fields(self):
+            value, kind = getattr(self, f.name), _FIELD_TYPES[f.name]
+            if value is None and f.default is None:
+                continue
+            if isinstance(value, bool) != (kind is bool) or not isinstance(value, _ACCEPTS[kind]):
+                raise SolverError(f"setting {f.name!r} must be a {kind.__name__}, got {value!r}")
         if self.mode not in MODE_DEFAULTS:
             raise SolverError(f"unknown mode {self.mode!r}: 'edit' or 'grow'")
         for name in ("beta", "beta_min", "falloff", "alpha", "alpha_min", "damping_l2"):
             value = getattr(self, name)
-            if value is not None and not (isinstance(value, (int, float)) and np.isfinite(value)
-                                          and value >= 0):
+            if value is not None and not (np.isfinite(value) and value >= 0):
                 raise SolverError(f"setting {name!r} must be a number >= 0, got {value!r}")
 
     def resolved(self, name):
@@ -108,8 +119,16 @@ class Settings:
     def replace(self, **changes):
         unknown = set(changes) - set(self.field_names())
         if unknown:
-            raise SolverError(f"unknown settings: {', '.join(sorted(unknown))}")
+            raise SolverError(f"unknown settings: {', '.join(sorted(unknown))}; "
+                              f"valid: {', '.join(self.field_names())}")
         return dataclasses.replace(self, **changes)
+
+
+#: The type each setting has (that of its default; float where the default is None), and the
+#: values accepted for it (numpy scalars too).
+_FIELD_TYPES = {f.name: type(f.default) if f.default is not None else float
+                for f in dataclasses.fields(Settings)}
+_ACCEPTS = {bool: bool, int: numbers.Integral, float: numbers.Real, str: str}
 
 
 @dataclass
@@ -172,9 +191,10 @@ class SolveResult:
         }
 
 
-class Problem:
+class NormalizedProblem:
     """One solve's fixed data on the normalized mesh: DoFs with anchors and gauges, the shell,
-    landmark selection and weights, and the rigid DoFs of components the anchors do not pin."""
+    landmark selection and weights, and the rigid DoFs of components the anchors do not pin.
+    (The add-on's ``operators.data.Problem`` is another thing: a Blender object's gathered input.)"""
 
     def __init__(self, X, topology, landmarks, targets, weights, fixed, settings, scale, messages,
                  reuse, protect):
@@ -243,8 +263,9 @@ class Problem:
             dofs = Dofs(n, fixed_mask, frames)
             return dofs, Shell(X, topology, dofs, self.thickness_start, settings.poisson)
 
+        # The shell's own thickness is that of its first solve: the loop takes each stage's
+        # thickness from it (Shell.with_thickness) and never changes it.
         self.dofs, self.shell = reuse.get("shell", self.shell_key, build)
-        self.shell.set_thickness(self.thickness_start)  # a kept shell ended its solve thinner
         self.C = self.dofs.x_to_free_rows(landmarks)
         self.weights = weights / weights.sum()
         self.sqrt_w = np.sqrt(settings.landmark_weight * self.weights)
@@ -267,7 +288,7 @@ class Setup:
     topology: object
     center: np.ndarray
     scale: float
-    problem: Problem
+    problem: NormalizedProblem
     gn: GaussNewton
     backend: object
     messages: list
@@ -297,8 +318,8 @@ def prepare(vertices, triangles, landmarks, targets, fixed=(), settings=None, we
     center, scale = (lo + hi) / 2, float(np.linalg.norm(hi - lo))
     X = (vertices - center) / scale
     X[~topology.referenced] = 0.0
-    problem = Problem(X, topology, landmarks, (targets - center) / scale, weights, fixed, settings,
-                      scale, messages, reuse, protect)
+    problem = NormalizedProblem(X, topology, landmarks, (targets - center) / scale, weights, fixed,
+                                settings, scale, messages, reuse, protect)
     gn = GaussNewton(problem, settings, backend, Timings(), reuse)
     return Setup(vertices, landmarks, targets, topology, center, scale, problem, gn, backend, messages)
 
@@ -321,7 +342,7 @@ def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, *,
     start = time.perf_counter()
     settings = settings or Settings()
     reuse = reuse if reuse is not None else Reuse()
-    kept = Counter(reuse.hits)
+    hits_before = Counter(reuse.hits)
     setup = prepare(vertices, triangles, landmarks, targets, fixed, settings, weights, reuse,
                     protect)
     gn, topology = setup.gn, setup.topology
@@ -335,7 +356,8 @@ def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, *,
     for b in setup.problem.bindings:
         bound[b.vertices] = True
     if warm_start is not None:
-        gn.resume(warm_start.alpha, warm_start.thickness, warm_start.beta, warm_start.spread)
+        gn.enter(resumed(gn.stage, settings, warm_start.alpha, warm_start.thickness,
+                         warm_start.beta, warm_start.spread))
         if warm_start.vertices is not None:
             if np.shape(warm_start.vertices) != vertices.shape:
                 raise SolverError(f"warm start has {len(warm_start.vertices)} vertices, the mesh has {len(vertices)}")
@@ -357,18 +379,23 @@ def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, *,
         if progress is not None:
             progress(iteration, output(x))
 
-    state, history, reason, converged, cancelled = gn.run(p0, X, report, _as_cancel(cancel), clock)
-    if state is None:
+    # A warm start from the last result on this shell begins at its kept final state.
+    shell_key, backend = setup.problem.shell_key, setup.backend.name
+    start_vertices = None if warm_start is None else warm_start.vertices
+    kept_state = warm.find(reuse, warm.kept_key(shell_key, backend, gn.stage.thickness, p0, start_vertices))
+    run = gn.run(p0, X, report, _as_cancel(cancel), clock, kept_state)
+    if run.state is None:
         out, p = vertices.copy(), p0
     else:
-        gn.keep(state)
-        out = output(gn.positions(state.x, state.motions))
-        p = state.p
+        out = output(gn.positions(run.state.x, run.state.motions))
+        p = run.state.p
+        warm.keep(reuse, warm.kept_key(shell_key, backend, run.stage.thickness, p, out), run.state)
     err = np.linalg.norm(out[landmarks] - targets, axis=1).max() * 100.0 / scale
-    plastic = PlasticState.from_array(p, gn.alpha, setup.problem.shell.thickness, out.copy(),
-                                      gn.beta, gn.spread)
-    for name, n in (reuse.hits - kept).items():
+    stage = run.stage
+    plastic = PlasticState.from_array(p, stage.alpha, stage.thickness, out.copy(), stage.beta,
+                                      stage.spread)
+    for name, n in (reuse.hits - hits_before).items():
         timings.count("reused_" + name, n)
-    return SolveResult(out, plastic, history, converged, cancelled, reason,
-                       setup.messages, float(err), time.perf_counter() - start, setup.backend.name,
-                       settings, dict(timings))
+    return SolveResult(out, plastic, run.iterations, run.converged, run.cancelled, run.stop.value,
+                       setup.messages + run.messages, float(err), time.perf_counter() - start,
+                       backend, settings, dict(timings))
