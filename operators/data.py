@@ -10,7 +10,8 @@ from dataclasses import dataclass
 import bpy
 import numpy as np
 
-from ..solver import LandmarkError, MeshError, PlasticState, SolverError
+from ..solver import (DegenerateError, LandmarkError, NonManifoldError, OrientationError, PlasticState,
+                      SolverError)
 
 STATE = "plastic_deform_state"  # mesh ID property: (m, 6) plastic state, flattened
 STATE_TRIS = "plastic_deform_tris"  # fingerprint of the loop triangles the state belongs to
@@ -392,26 +393,16 @@ def explain(obj, problem, err):
     kind, count = _select(obj.data, problem, elements)
     if not count:
         return PlasticError(str(err))
-    if isinstance(err, MeshError) and kind == "edges":
-        # The solver names edges for two faults: more than two faces on an edge, or normals
-        # that disagree across it.
-        if _non_manifold(problem.triangles, elements["edges"]):
-            return PlasticError(f"Mesh has {count} non-manifold edges (selected). "
-                                "Plastic Deform needs a manifold surface.")
+    if isinstance(err, NonManifoldError):
+        return PlasticError(f"Mesh has {count} non-manifold edges (selected). "
+                            "Plastic Deform needs a manifold surface.")
+    if isinstance(err, OrientationError):
         return PlasticError(f"Face normals disagree across {count} edges (selected). "
                             "Recalculate them (Mesh > Normals > Recalculate Outside).")
-    if isinstance(err, MeshError) and kind == "triangles":
-        # Blender's loop triangles have three distinct valid vertices: the only triangle fault
-        # left is a (near) zero area.
+    if isinstance(err, DegenerateError):
         return PlasticError(f"Mesh has {count} zero-area faces (selected). Dissolve or merge "
                             "them (Mesh > Clean Up > Degenerate Dissolve).")
     return PlasticError(f"{err} ({count} {kind} selected)")
-
-
-def _non_manifold(triangles, edges):
-    """Whether the first of ``edges`` is shared by more than two of ``triangles``."""
-    edge = np.asarray(edges).reshape(-1, 2)[0]
-    return np.count_nonzero(np.isin(triangles, edge).sum(axis=1) == 2) > 2
 
 
 def _select(mesh, problem, elements):

@@ -10,8 +10,10 @@ topology, validation) and ``api`` (:func:`solve`).
 """
 
 from .api import PlasticState, Settings, SolveResult, solve
-from .errors import LandmarkError, MeshError, SolverError
+from .errors import (DegenerateError, LandmarkError, MeshError, NonManifoldError, OrientationError,
+                     SolverError)
 from .gauss_newton import Iteration
 
 __all__ = ["solve", "Settings", "SolveResult", "PlasticState", "Iteration",
-           "SolverError", "MeshError", "LandmarkError"]
+           "SolverError", "MeshError", "NonManifoldError", "OrientationError", "DegenerateError",
+           "LandmarkError"]

@@ -19,6 +19,18 @@ class MeshError(SolverError):
     """The mesh cannot be solved on: non-manifold, badly oriented, degenerate, unreadable."""
 
 
+class NonManifoldError(MeshError):
+    """Edges shared by more than two triangles (``edges=``)."""
+
+
+class OrientationError(MeshError):
+    """Neighbors traverse a shared edge in the same direction: normals disagree (``edges=``)."""
+
+
+class DegenerateError(MeshError):
+    """Zero-area triangles, or triangles that repeat a vertex (``triangles=``)."""
+
+
 class LandmarkError(SolverError):
     """Landmarks or anchors are inconsistent: out of range, non-finite, duplicated, empty."""
 

@@ -16,7 +16,8 @@ import re
 
 import numpy as np
 
-from .errors import LandmarkError, MeshError, list_some
+from .errors import (DegenerateError, LandmarkError, MeshError, NonManifoldError, OrientationError,
+                     list_some)
 
 __all__ = [
     "read_mesh",
@@ -377,7 +378,7 @@ class Topology:
             (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 2] == faces[:, 0])
         )
         if rep.size:
-            raise MeshError(
+            raise DegenerateError(
                 f"{rep.size} triangles repeat a vertex: {list_some(rep)}", triangles=rep
             )
 
@@ -397,7 +398,7 @@ class Topology:
         nm = np.flatnonzero(counts > 2)
         if nm.size:
             bad = edges[nm]
-            raise MeshError(
+            raise NonManifoldError(
                 f"{nm.size} non-manifold edges (shared by more than two triangles): "
                 f"{_edge_list(bad)}",
                 edges=bad,
@@ -408,7 +409,7 @@ class Topology:
         same_dir = src[h1] == src[h2]
         if same_dir.any():
             bad = np.stack([src[h1[same_dir]], dst[h1[same_dir]]], axis=1)
-            raise MeshError(
+            raise OrientationError(
                 f"inconsistent orientation: {len(bad)} edges are used in the same direction by "
                 f"both their triangles: {_edge_list(bad)} (flip triangles so that neighbors "
                 f"traverse shared edges in opposite directions)",
@@ -511,7 +512,7 @@ def check_geometry(vertices, triangles):
     area = 0.5 * np.linalg.norm(np.cross(x1 - x0, x2 - x0), axis=1)
     bad = np.flatnonzero(~(area >= DEGENERATE_AREA_FACTOR * diag2) | (area == 0))
     if bad.size:
-        raise MeshError(
+        raise DegenerateError(
             f"{bad.size} degenerate (zero-area) triangles: {list_some(bad)} "
             f"(area below {DEGENERATE_AREA_FACTOR:g} x bounding-box diagonal^2)",
             triangles=bad,

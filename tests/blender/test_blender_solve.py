@@ -230,6 +230,21 @@ def test_non_manifold_selects_edges():
     assert _unchanged(obj)
 
 
+def test_flipped_face():
+    obj = u.make_sphere()
+    face = obj.data.polygons[0]
+    face_edges = {tuple(sorted(k)) for k in face.edge_keys}
+    face.flip()                                        # its normal now disagrees with its neighbors'
+    far = int(np.argmax(data.base_coords(obj.data) @ np.array(obj.data.vertices[face.vertices[0]].co) * -1))
+    (e,) = u.add_landmarks(obj, [far])
+    e.location.z += 0.2
+    with pytest.raises(RuntimeError, match=r"Face normals disagree across \d+ edges \(selected\)"):
+        _solve(obj)
+    selected = {tuple(sorted(ed.vertices)) for ed in obj.data.edges if ed.select}
+    assert selected and selected <= face_edges
+    assert _unchanged(obj)
+
+
 def test_zero_area_faces():
     obj = u.make_sphere()
     tri = obj.data.polygons[0].vertices[:]

@@ -5,7 +5,8 @@ import time
 import numpy as np
 import pytest
 
-from plastic_deform.solver.errors import LandmarkError, MeshError, SolverError
+from plastic_deform.solver.errors import (DegenerateError, LandmarkError, MeshError, NonManifoldError,
+                                          OrientationError, SolverError)
 from plastic_deform.solver.mesh import (
     Topology,
     check_geometry,
@@ -413,19 +414,19 @@ def test_random_holes_components_and_fans_match_brute_force():
 
 
 def test_nonmanifold_edge():
-    with pytest.raises(MeshError, match="1 non-manifold edges") as info:
+    with pytest.raises(NonManifoldError, match="1 non-manifold edges") as info:
         Topology([[0, 1, 2], [1, 0, 3], [1, 0, 4], [5, 6, 7]], 8)
     assert info.value.elements["edges"].tolist() == [[0, 1]]
 
 
 def test_inconsistent_orientation():
-    with pytest.raises(MeshError, match="inconsistent orientation") as info:
+    with pytest.raises(OrientationError, match="inconsistent orientation") as info:
         Topology([[0, 1, 2], [0, 2, 3], [4, 5, 0], [2, 3, 6]], 7)
     assert info.value.elements["edges"].tolist() == [[2, 3]]
 
 
 def test_repeated_vertex():
-    with pytest.raises(MeshError, match="1 triangles repeat a vertex: 1") as info:
+    with pytest.raises(DegenerateError, match="1 triangles repeat a vertex: 1") as info:
         Topology([[0, 1, 2], [2, 1, 2], [0, 2, 3]], 4)
     assert info.value.elements["triangles"].tolist() == [1]
 
@@ -476,7 +477,7 @@ def test_check_geometry_degenerate():
     v = np.vstack([v, v[0], (v[0] + v[1]) / 2, v[0] + [0, 1e-3 * 1e-13, 0]])
     n = len(v) - 3
     tris = np.vstack([t, [[0, 5, n]], [[0, n + 1, 1]], [[0, 4, n + 2]]])
-    with pytest.raises(MeshError, match="3 degenerate") as info:
+    with pytest.raises(DegenerateError, match="3 degenerate") as info:
         check_geometry(v, tris)
     assert info.value.elements["triangles"].tolist() == [len(t), len(t) + 1, len(t) + 2]
 
