@@ -223,6 +223,6 @@ def test_self_intersection_speed_25k():
     V, F = icosphere(6)                        # 40962 V, 81920 F (well above 25k)
     rng = np.random.default_rng(0)
     X = V * (1 + 0.002 * rng.standard_normal((len(V), 1)))
-    t = time.perf_counter()
+    t = time.process_time()            # CPU time: a busy machine does not stretch it
     assert M.self_intersections(X, F) == 0
-    assert time.perf_counter() - t < 10.0
+    assert time.process_time() - t < 10.0

@@ -115,11 +115,11 @@ def test_nothing_relevant_moved_nothing_happens(clock):
     live.on_depsgraph_update(bpy.context.scene, None)
     assert live.tracking(obj).pending is None and not live.pump()
     n = 200
-    t = time.perf_counter()
+    t = time.process_time()            # CPU time: a busy machine does not stretch it
     for _ in range(n):
         live.on_depsgraph_update(bpy.context.scene, None)
-    per_call = (time.perf_counter() - t) / n
-    assert per_call < 0.002, f"{per_call * 1000:.2f} ms per depsgraph update"
+    per_call = (time.process_time() - t) / n
+    assert per_call < 0.002, f"{per_call * 1000:.2f} ms CPU per depsgraph update"
     assert live.tracking(obj).pending is None
 
 
