@@ -3,6 +3,7 @@
 import bpy
 
 from ..operators import data, props
+from . import overlay
 from ..operators.state import session
 
 
@@ -147,8 +148,10 @@ CLASSES = (PLASTIC_DEFORM_UL_landmarks, PLASTIC_DEFORM_PT_main, PLASTIC_DEFORM_P
 def register():
     for cls in CLASSES:
         bpy.utils.register_class(cls)
+    overlay.register()
 
 
 def unregister():
+    overlay.unregister()
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)

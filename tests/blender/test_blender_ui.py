@@ -105,3 +105,37 @@ def test_landmark_list_rows_and_filter():
     assert "v4" in _texts(log)
     ops = {a[0]: kw for n, a, kw in log if n == "operator"}
     assert set(ops) == {"plastic_deform.reset_landmarks", "plastic_deform.remove_landmark"}
+
+
+def test_falloff_overlay_rings_the_pulled_landmarks():
+    import numpy as np
+    from plastic_deform.operators import data
+    from plastic_deform.ui import overlay
+
+    obj = u.make_sphere(location=(1.0, 2.0, 0.0))
+    obj.scale = (2.0, 2.0, 2.0)
+    bpy.context.view_layer.update()
+    verts = data.base_coords(obj.data)
+    top, side, bottom = int(np.argmax(verts[:, 2])), int(np.argmax(verts[:, 0])), int(np.argmin(verts[:, 2]))
+    pull, still, anchor = u.add_landmarks(obj, [top, side, bottom])
+    anchor.plastic_landmark.anchor = True
+    assert overlay.falloff_lines(obj) is None                     # falloff 0: everywhere, no ring
+    obj.plastic_deform.falloff = 25.0
+    world = lambda v: np.array(obj.matrix_world @ obj.data.vertices[v].co)   # noqa: E731
+    diag = np.linalg.norm(np.ptp(verts, axis=0))
+    # nothing moved yet: a ring about every landmark that may pull (not the anchor)
+    lines = overlay.falloff_lines(obj)
+    rings = lines.reshape(2, -1, 3)
+    for ring, v in zip(rings, (top, side)):
+        np.testing.assert_allclose(np.linalg.norm(ring - world(v), axis=1), 2.0 * 0.25 * diag, rtol=1e-6)
+    pull.location.z += 0.5                                         # now only the pulled one
+    bpy.context.view_layer.update()
+    lines = overlay.falloff_lines(obj)
+    assert len(lines) == 3 * overlay.SEGMENTS * 2
+    np.testing.assert_allclose(np.linalg.norm(lines - world(top), axis=1), 2.0 * 0.25 * diag, rtol=1e-6)
+
+
+def test_falloff_overlay_is_registered_with_the_add_on():
+    from plastic_deform.ui import overlay
+
+    assert len(overlay._handles) == 1
