@@ -21,6 +21,7 @@ from .mesh import check_geometry, check_landmarks
 from .plasticity import identity_plasticity
 from .reuse import Reuse, fingerprint
 from .shell import Dofs, Shell
+from .symmetry import AXES, mirror_map, mirrored_landmarks
 
 
 #: What each mode sets where the settings leave it None: the starting bias β and the weight of
@@ -63,6 +64,9 @@ class Settings:
         through large rotations, and halves it down to ``thickness`` as progress stalls (a
         halving without an equilibrium is not taken; ``messages`` says so).
     landmark_tolerance: landmark distance (bounding-box diagonal = 100) that counts as reached.
+    symmetry: ``"x"``, ``"y"`` or ``"z"``: a mirror-symmetric solve about the bounding-box centre
+        plane normal to that axis (``symmetry.py``); each landmark and anchor gets its mirror
+        partner where it has none. The mesh must be symmetric. ``""``: off.
     """
     alpha: float = 1e-6
     alpha_min: float = 1e-8
@@ -71,6 +75,7 @@ class Settings:
     beta_min: float = 1e-5
     falloff: float = 0.0
     follow_loose_parts: bool = True
+    symmetry: str = ""
     thickness: float = 0.01
     thickness_start: float = 0.01
     thickness_floor: float = 0.15
@@ -102,6 +107,8 @@ class Settings:
                 raise SolverError(f"setting {f.name!r} must be a {kind.__name__}, got {value!r}")
         if self.mode not in MODE_DEFAULTS:
             raise SolverError(f"unknown mode {self.mode!r}: 'edit' or 'grow'")
+        if self.symmetry not in ("", *AXES):
+            raise SolverError(f"unknown symmetry {self.symmetry!r}: 'x', 'y', 'z' or '' (off)")
         for name in ("beta", "beta_min", "falloff", "alpha", "alpha_min", "damping_l2"):
             value = getattr(self, name)
             if value is not None and not (np.isfinite(value) and value >= 0):
@@ -197,8 +204,9 @@ class NormalizedProblem:
     (The add-on's ``operators.data.Problem`` is another thing: a Blender object's gathered input.)"""
 
     def __init__(self, X, topology, landmarks, targets, weights, fixed, settings, scale, messages,
-                 reuse, protect):
+                 reuse, protect, mirror=None):
         n = len(X)
+        self.mirror = mirror
         self.X, self.landmarks, self.targets, self.messages = X, landmarks, targets, messages
         self.face_component = topology.face_component
         self.scale, self.to_diag100 = scale, 100.0 / scale
@@ -318,8 +326,17 @@ def prepare(vertices, triangles, landmarks, targets, fixed=(), settings=None, we
     center, scale = (lo + hi) / 2, float(np.linalg.norm(hi - lo))
     X = (vertices - center) / scale
     X[~topology.referenced] = 0.0
-    problem = NormalizedProblem(X, topology, landmarks, (targets - center) / scale, weights, fixed,
-                                settings, scale, messages, reuse, protect)
+    targets, mirror = (targets - center) / scale, None
+    if settings.symmetry:
+        mirror = mirror_map(X, triangles, settings.symmetry)
+        k = len(landmarks)
+        landmarks, targets, weights = mirrored_landmarks(mirror, landmarks, targets, weights, 1.0)
+        fixed = np.union1d(fixed, mirror.vertices[fixed]).astype(np.int64)
+        protect = np.maximum(protect, protect[mirror.vertices])
+        messages.append(f"symmetric about {settings.symmetry}: {len(landmarks) - k} landmarks mirrored")
+    problem = NormalizedProblem(X, topology, landmarks, targets, weights, fixed,
+                                settings, scale, messages, reuse, protect, mirror)
+    targets = targets * scale + center
     gn = GaussNewton(problem, settings, backend, Timings(), reuse)
     return Setup(vertices, landmarks, targets, topology, center, scale, problem, gn, backend, messages)
 
@@ -365,12 +382,17 @@ def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, *,
     timings.add("setup", start)
     p0 = (warm_start.as_array() if warm_start is not None else identity_plasticity(m)).ravel()
     p0 = np.where(gn.free, p0, gn.p0)            # frozen faces start (and stay) at the input
+    p0 = gn.symmetric(p0)
     clock = lambda: time.perf_counter() - start  # noqa: E731
 
     still, bindings = setup.problem.stationary, setup.problem.bindings
     scaled = settings.mode == "grow"
 
+    mirror = setup.problem.mirror
+
     def output(x):
+        if mirror is not None:   # the rigid motion a single anchor leaves free is not projected
+            x = mirror.symmetric_positions(x)
         out = follow(X0, x, bindings, scaled) * scale + center
         out[still & ~bound] = vertices[still & ~bound]
         return out

@@ -425,7 +425,7 @@ class GaussNewton:
             pred = step.predicted_decrease()
             if pred <= 1e-14 * phi:                   # stationary: nothing left to gain
                 return Stop.CONVERGED, trust
-            p_new = state.p + step.zp
+            p_new = self.symmetric(state.p + step.zp)
             motions_new, col = [], 0
             for group, motion in zip(pb.rigid, state.motions):
                 motions_new.append(group.update(motion, step.zr[col:col + group.size]))
@@ -449,6 +449,12 @@ class GaussNewton:
                 trust, final = trust.rejected(moved), False
                 continue
             return _Accepted(State(p_new, eq, motions_new), res_new, phi_new, step), trust.accepted(rho)
+
+    def symmetric(self, p):
+        """p (6m,) projected onto the mirror-symmetric states when the solve is symmetric
+        (removes the round-off and buckling that would break the symmetry)."""
+        mirror = self.pb.mirror
+        return p if mirror is None else mirror.symmetric_plastic(p.reshape(-1, 6)).ravel()
 
     def _next_stage(self, state, reached, cancel):
         """The next continuation stage (:mod:`.continuation`) from ``state``: a thinner shell

@@ -1,0 +1,118 @@
+"""Mirror symmetry: the mirror map of a mesh and of its plastic DoFs (docs/design.md §15).
+
+The mirror plane is normal to axis ``a`` through the centre of the rest bounding box; the
+reflection is ``R = I − 2 e_a e_aᵀ`` about that plane. A mesh is symmetric when every vertex
+``X_i`` reflects onto a vertex ``X_π(i)`` (within :data:`TOLERANCE` of the diagonal) and every
+face onto a face ``t' = σ(t)``. Plastic DoFs map linearly, face by face (``p_{t'} = T_t p_t``):
+
+    θ_{t'} = −R θ_t                  (an axial vector: R exp([θ]×) R = exp([−Rθ]×))
+    U_{t'} = Q_t U_t Q_tᵀ,  Q_t = B_{t'}ᵀ R B_t   (the physical stretch B U Bᵀ, reflected)
+
+``B`` are the faces' orthonormal rest frames; ``Q_t`` is 2×2 orthogonal. The elastic energy is
+invariant: E(mirror(x); S p) = E(x; p). A solve whose landmarks and anchors are mirror-closed
+therefore has a symmetric solution, and projecting each step onto ``p = S p`` keeps round-off and
+buckling from breaking it.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import LandmarkError, MeshError, list_some
+from .forms import SYM_BASIS, orthonormal_frames
+
+AXES = {"x": 0, "y": 1, "z": 2}
+TOLERANCE = 1e-5   # largest distance of a reflected vertex from its partner (fraction of the diagonal)
+
+
+@dataclass(frozen=True)
+class Mirror:
+    """The mirror map of one mesh: ``axis`` (0, 1, 2) and plane coordinate ``plane``;
+    ``vertices`` (n,) the partner π(i) of each vertex, ``faces`` (m,) the partner σ(t) of each
+    face; ``stretch`` (m, 3, 3) maps s_t to s_{σ(t)}, ``rotation`` (3,) the diagonal of −R."""
+    axis: int
+    plane: float
+    vertices: np.ndarray
+    faces: np.ndarray
+    stretch: np.ndarray
+    rotation: np.ndarray
+
+    def reflect(self, points):
+        """Points (k, 3) reflected about the plane."""
+        out = np.array(points, dtype=float, copy=True)
+        out[:, self.axis] = 2.0 * self.plane - out[:, self.axis]
+        return out
+
+    def positions(self, x):
+        """The mirror image of a configuration x (n, 3): vertex i goes where π(i) is reflected."""
+        return self.reflect(x[self.vertices])
+
+    def plastic(self, p):
+        """S p: the plastic state (m, 6) whose forms are the mirror image of p's."""
+        out = np.empty_like(p)
+        out[self.faces, :3] = np.einsum("mij,mj->mi", self.stretch, p[:, :3])
+        out[self.faces, 3:] = p[:, 3:] * self.rotation
+        return out
+
+    def symmetric_plastic(self, p):
+        """The nearest mirror-symmetric state (p + S p) / 2 (S is an involution)."""
+        return 0.5 * (p + self.plastic(p))
+
+    def symmetric_positions(self, x):
+        """(x + mirror(x)) / 2."""
+        return 0.5 * (x + self.positions(x))
+
+
+def mirror_map(X, faces, axis):
+    """The :class:`Mirror` of rest mesh X (n, 3), faces (m, 3) about the bounding-box centre
+    plane normal to ``axis`` ("x", "y", "z" or 0..2). Raises MeshError naming the vertices or
+    faces without a mirror partner."""
+    from scipy.spatial import cKDTree
+
+    a = AXES[axis] if isinstance(axis, str) else int(axis)
+    lo, hi = X.min(axis=0), X.max(axis=0)
+    plane, diag = 0.5 * (lo[a] + hi[a]), float(np.linalg.norm(hi - lo)) or 1.0
+    reflected = X.copy()
+    reflected[:, a] = 2.0 * plane - X[:, a]
+    dist, partner = cKDTree(X).query(reflected)
+    bad = np.flatnonzero((dist > TOLERANCE * diag) | (partner[partner] != np.arange(len(X))))
+    name = "xyz"[a]
+    if bad.size:
+        raise MeshError(f"the mesh is not mirror-symmetric about {name}: {bad.size} vertices have "
+                        f"no partner within {TOLERANCE:g} of the size: {list_some(bad)}", vertices=bad)
+    key = {tuple(sorted(f)): t for t, f in enumerate(faces.tolist())}
+    mirrored = [key.get(tuple(sorted(partner[f]))) for f in faces.tolist()]
+    missing = np.array([t for t, u in enumerate(mirrored) if u is None], dtype=np.int64)
+    if missing.size:
+        raise MeshError(f"the mesh is not mirror-symmetric about {name}: {missing.size} faces have "
+                        f"no mirrored face: {list_some(missing)}", triangles=missing)
+    sigma = np.array(mirrored, dtype=np.int64)
+    B, _ = orthonormal_frames(X, faces)
+    R = np.ones(3)
+    R[a] = -1.0
+    Q = np.einsum("mki,k,mkj->mij", B[sigma], R, B)            # B_σ(t)ᵀ R B_t, (m, 2, 2)
+    images = np.einsum("mik,ckl,mjl->mcij", Q, SYM_BASIS, Q)   # Q E_c Qᵀ for the basis E_c
+    stretch = np.stack([images[:, :, 0, 0], images[:, :, 0, 1], images[:, :, 1, 1]], axis=1)
+    return Mirror(a, plane, partner, sigma, stretch, -R)
+
+
+def mirrored_landmarks(mirror, landmarks, targets, weights, diag):
+    """Landmarks closed under the mirror: each landmark's partner π(ℓ) with target R d_ℓ is added
+    where missing; a landmark on the plane (its own partner) gets its target projected onto the
+    plane, where a symmetric result keeps it. A partner given with a target that is not the
+    mirror image (within :data:`TOLERANCE` of ``diag``) raises LandmarkError. Returns
+    (landmarks, targets, weights)."""
+    index = {int(v): i for i, v in enumerate(landmarks)}
+    targets = np.array(targets, dtype=float, copy=True)
+    on_plane = mirror.vertices[landmarks] == landmarks
+    targets[on_plane, mirror.axis] = mirror.plane
+    mirrored_targets = mirror.reflect(targets)
+    bad = [i for i, v in enumerate(landmarks) if int(mirror.vertices[v]) in index and
+           np.linalg.norm(targets[index[int(mirror.vertices[v])]] - mirrored_targets[i]) > TOLERANCE * diag]
+    if bad:
+        raise LandmarkError(f"with symmetry, landmarks {list_some(np.asarray(landmarks)[bad])} and "
+                            "their mirror partners must have mirrored targets", landmarks=np.array(bad))
+    add = [i for i, v in enumerate(landmarks) if int(mirror.vertices[v]) not in index]
+    return (np.concatenate([landmarks, mirror.vertices[np.asarray(landmarks)[add]]]).astype(np.int64),
+            np.concatenate([targets, mirrored_targets[add]]),
+            np.concatenate([weights, np.asarray(weights)[add]]))

@@ -1,0 +1,127 @@
+"""Mirror symmetry: the mirror map of a mesh and of its plastic DoFs, checked against the
+energy (exact invariance) and against solves (symmetric results)."""
+
+import numpy as np
+import pytest
+
+from plastic_deform.solver import Settings, solve
+from plastic_deform.solver.errors import LandmarkError, MeshError
+from plastic_deform.solver.plasticity import identity_plasticity
+from plastic_deform.solver.shell import Dofs, Shell
+from plastic_deform.solver.symmetry import mirror_map, mirrored_landmarks
+
+from solver_meshes import grid, icosphere, topology
+
+
+def _random_state(m, rng):
+    p = identity_plasticity(m)
+    p[:, :3] += 0.2 * rng.standard_normal((m, 3))
+    p[:, 3:] = 0.3 * rng.standard_normal((m, 3))
+    return p
+
+
+@pytest.mark.parametrize("axis", ["x", "y", "z"])
+def test_mirror_map_of_a_symmetric_mesh(axis):
+    X, F = icosphere(2)
+    mirror = mirror_map(X, F, axis)
+    a = "xyz".index(axis)
+    np.testing.assert_allclose(X[mirror.vertices],
+                               mirror.reflect(X), atol=1e-12)
+    assert (mirror.vertices[mirror.vertices] == np.arange(len(X))).all()        # an involution
+    assert (np.sort(mirror.vertices[F[mirror.faces]], axis=1) == np.sort(F, axis=1)[mirror.faces[mirror.faces]]).all()
+    on_plane = np.abs(X[:, a]) < 1e-12
+    assert (mirror.vertices[on_plane] == np.flatnonzero(on_plane)).all()
+
+
+@pytest.mark.parametrize("axis", ["x", "y", "z"])
+def test_energy_is_invariant_under_the_mirror(axis):
+    """E(mirror(x); S p) = E(x; p) for a random configuration and plastic state: S maps the
+    stretch (in each face's frame) and the rotations exactly."""
+    rng = np.random.default_rng(1)
+    X, F = icosphere(2)
+    mirror = mirror_map(X, F, axis)
+    shell = Shell(X, topology(F, len(X)), Dofs(len(X), np.zeros((len(X), 3), bool)), 0.05, 0.3)
+    x = X + 0.05 * rng.standard_normal(X.shape)
+    p = _random_state(len(F), rng)
+    e = shell.energy(x, shell.forms(p))
+    e_mirror = shell.energy(mirror.positions(x), shell.forms(mirror.plastic(p)))
+    assert e > 1e-3
+    assert abs(e_mirror - e) <= 1e-10 * e
+    np.testing.assert_allclose(mirror.plastic(mirror.plastic(p)), p, atol=1e-12)   # S² = I
+
+
+def test_a_wrong_map_breaks_the_invariance():
+    """The energy test can fail: the rotations mapped like positions (R θ, not −R θ) do."""
+    rng = np.random.default_rng(2)
+    X, F = icosphere(2)
+    mirror = mirror_map(X, F, "x")
+    shell = Shell(X, topology(F, len(X)), Dofs(len(X), np.zeros((len(X), 3), bool)), 0.05, 0.3)
+    x, p = X, _random_state(len(F), rng)
+    p[:, :3] = identity_plasticity(len(F))[:, :3]      # only bending: the rotations' doing
+    wrong = mirror.plastic(p)
+    wrong[:, 3:] *= -1.0
+    e = shell.energy(x, shell.forms(p))
+    assert abs(shell.energy(mirror.positions(x), shell.forms(mirror.plastic(p))) - e) <= 1e-10 * e
+    assert abs(shell.energy(mirror.positions(x), shell.forms(wrong)) - e) > 1e-3 * e
+
+
+def test_asymmetric_mesh_is_refused():
+    X, F = grid(n=5, bump=0.2, jitter=0.05, seed=3)
+    with pytest.raises(MeshError, match="not mirror-symmetric about x") as info:
+        mirror_map(X, F, "x")
+    assert info.value.elements["vertices"].size > 0
+
+
+def test_landmarks_get_their_mirror_partners():
+    X, F = icosphere(2)
+    mirror = mirror_map(X, F, "x")
+    v = int(np.argmax(X[:, 0]))
+    lm, tg, w = mirrored_landmarks(mirror, np.array([v]), np.array([[1.5, 0.1, 0.2]]), np.array([2.0]), 2.0)
+    assert lm.tolist() == [v, int(mirror.vertices[v])]
+    np.testing.assert_allclose(tg[1], [-1.5, 0.1, 0.2])
+    assert w.tolist() == [2.0, 2.0]
+    with pytest.raises(LandmarkError, match="mirrored targets"):
+        mirrored_landmarks(mirror, lm, np.array([[1.5, 0.1, 0.2], [-1.5, 0.3, 0.2]]), w, 2.0)
+
+
+def _sphere_pull(axis="x"):
+    X, F = icosphere(3)
+    right = int(np.argmax(X[:, 0] + 0.3 * X[:, 2]))     # off the plane, off the axes
+    top = int(np.argmax(X[:, 2]))
+    bottom = int(np.argmin(X[:, 2]))
+    target = X[right] * 1.3 + [0.0, 0.1, 0.0]
+    return X, F, np.array([right, top]), np.array([target, X[top] + [0.05, 0.0, 0.2]]), np.array([bottom])
+
+
+@pytest.mark.parametrize("mode", ["edit", "grow"])
+def test_symmetric_solve_gives_a_mirror_symmetric_result(mode):
+    """One landmark off the plane (its partner is added), one on the plane pulled off it: the
+    result is mirror-symmetric and the plane landmark stays on the plane."""
+    X, F, lm, tg, fixed = _sphere_pull()
+    s = Settings(mode=mode, symmetry="x", max_iters=12)
+    r = solve(X, F, lm, tg, fixed, s)
+    mirror = mirror_map(X, F, "x")
+    size = np.linalg.norm(np.ptp(X, axis=0))
+    asym = np.abs(r.vertices - mirror.positions(r.vertices)).max() / size
+    assert asym <= 1e-6, asym
+    P = r.plastic.as_array()
+    np.testing.assert_allclose(mirror.plastic(P), P, atol=1e-9)       # the plastic state is symmetric
+    assert abs(r.vertices[lm[1], 0]) <= 1e-6 * size                   # stays on the plane
+    partner = mirror.vertices[lm[0]]
+    assert np.linalg.norm(r.vertices[partner] - mirror.reflect(tg[:1])[0]) < 0.02 * size
+    assert any("symmetric about x: 1 landmarks mirrored" in m for m in r.messages)
+    plain = solve(X, F, lm, tg, fixed, Settings(mode=mode, max_iters=12))
+    assert np.abs(plain.vertices - mirror.positions(plain.vertices)).max() / size > 1e-3   # one-sided
+
+
+def test_symmetry_on_an_asymmetric_mesh_is_a_clear_error():
+    X, F = grid(n=5, bump=0.2, jitter=0.05, seed=3)
+    with pytest.raises(MeshError, match="not mirror-symmetric"):
+        solve(X, F, [0], [X[0] + 0.1], [len(X) - 1], Settings(symmetry="x"))
+
+
+def test_unknown_symmetry_is_refused():
+    from plastic_deform.solver.errors import SolverError
+    with pytest.raises(SolverError, match="unknown symmetry 'w'"):
+        Settings(symmetry="w")
+
