@@ -63,19 +63,50 @@ class Mirror:
         return 0.5 * (x + self.positions(x))
 
 
-def mirror_map(X, faces, axis):
-    """The :class:`Mirror` of rest mesh X (n, 3), faces (m, 3) about the bounding-box centre
-    plane normal to ``axis`` ("x", "y", "z" or 0..2). Raises MeshError naming the vertices or
-    faces without a mirror partner."""
+def _partners(X, a):
+    """(partner (n,) of each vertex or -1, plane coordinate, diagonal) for the mirror normal to
+    axis index ``a`` through the bounding-box centre."""
     from scipy.spatial import cKDTree
 
-    a = AXES[axis] if isinstance(axis, str) else int(axis)
     lo, hi = X.min(axis=0), X.max(axis=0)
     plane, diag = 0.5 * (lo[a] + hi[a]), float(np.linalg.norm(hi - lo)) or 1.0
     reflected = X.copy()
     reflected[:, a] = 2.0 * plane - X[:, a]
     dist, partner = cKDTree(X).query(reflected)
-    bad = np.flatnonzero((dist > TOLERANCE * diag) | (partner[partner] != np.arange(len(X))))
+    partner[(dist > TOLERANCE * diag) | (partner[partner] != np.arange(len(X)))] = -1
+    return partner, plane, diag
+
+
+def mirror_partners(X, axis):
+    """(n,) the vertex each vertex of X (n, 3) reflects onto, -1 where there is none within
+    :data:`TOLERANCE` of the size."""
+    return _partners(np.asarray(X, dtype=float), AXES[axis] if isinstance(axis, str) else int(axis))[0]
+
+
+def mirror_fan(polygons, partner):
+    """Triangles (t, 3) and their polygon indices (t,) of polygons (lists of vertex indices) fanned
+    so that mirror polygons get mirror triangles: each polygon fans from its vertex with the
+    smallest mirror-invariant label min(v, π(v)). (The fan of the mirror polygon, which runs the
+    other way round, then starts at the partner vertex and gives exactly the reflected triangles.)
+    ``partner`` (n,) from :func:`mirror_partners`; vertices without one label themselves."""
+    label = np.where(partner >= 0, np.minimum(np.arange(len(partner)), partner), np.arange(len(partner)))
+    tris, owner = [], []
+    for i, poly in enumerate(polygons):
+        poly = list(poly)
+        start = int(np.argmin(label[poly]))
+        poly = poly[start:] + poly[:start]
+        tris += [(poly[0], poly[j], poly[j + 1]) for j in range(1, len(poly) - 1)]
+        owner += [i] * (len(poly) - 2)
+    return np.array(tris, dtype=np.int64).reshape(-1, 3), np.array(owner, dtype=np.int64)
+
+
+def mirror_map(X, faces, axis):
+    """The :class:`Mirror` of rest mesh X (n, 3), faces (m, 3) about the bounding-box centre
+    plane normal to ``axis`` ("x", "y", "z" or 0..2). Raises MeshError naming the vertices or
+    faces without a mirror partner."""
+    a = AXES[axis] if isinstance(axis, str) else int(axis)
+    partner, plane, _ = _partners(X, a)
+    bad = np.flatnonzero(partner < 0)
     name = "xyz"[a]
     if bad.size:
         raise MeshError(f"the mesh is not mirror-symmetric about {name}: {bad.size} vertices have "
@@ -84,8 +115,9 @@ def mirror_map(X, faces, axis):
     mirrored = [key.get(tuple(sorted(partner[f]))) for f in faces.tolist()]
     missing = np.array([t for t, u in enumerate(mirrored) if u is None], dtype=np.int64)
     if missing.size:
-        raise MeshError(f"the mesh is not mirror-symmetric about {name}: {missing.size} faces have "
-                        f"no mirrored face: {list_some(missing)}", triangles=missing)
+        raise MeshError(f"the mesh is not mirror-symmetric about {name}: {missing.size} triangles "
+                        f"have no mirrored triangle: {list_some(missing)} (a polygon that straddles "
+                        "the plane cannot be split symmetrically)", triangles=missing)
     sigma = np.array(mirrored, dtype=np.int64)
     B, _ = orthonormal_frames(X, faces)
     R = np.ones(3)

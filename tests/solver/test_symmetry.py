@@ -125,3 +125,28 @@ def test_unknown_symmetry_is_refused():
     with pytest.raises(SolverError, match="unknown symmetry 'w'"):
         Settings(symmetry="w")
 
+
+
+def _quad_grid(nx=6, ny=4):
+    """A flat grid of quads on [-1, 1] x [0, 1], symmetric about x = 0 (the plane runs along
+    grid lines), as polygons."""
+    xs, ys = np.linspace(-1, 1, nx + 1), np.linspace(0, 1, ny + 1)
+    X = np.array([[x, y, 0.0] for y in ys for x in xs])
+    idx = lambda i, j: j * (nx + 1) + i   # noqa: E731
+    quads = [[idx(i, j), idx(i + 1, j), idx(i + 1, j + 1), idx(i, j + 1)] for j in range(ny) for i in range(nx)]
+    return X, quads
+
+
+def test_mirror_fan_splits_mirror_quads_into_mirror_triangles():
+    from plastic_deform.solver.mesh import triangulate
+    from plastic_deform.solver.symmetry import mirror_fan, mirror_partners
+
+    X, quads = _quad_grid()
+    with pytest.raises(MeshError, match="no mirrored triangle"):      # the plain fan is one-sided
+        mirror_map(X, triangulate(quads)[0], "x")
+    tris, owner = mirror_fan(quads, mirror_partners(X, "x"))
+    assert tris.shape == (2 * len(quads), 3) and (np.bincount(owner) == 2).all()
+    mirror = mirror_map(X, tris, "x")
+    assert (mirror.faces[mirror.faces] == np.arange(len(tris))).all()
+    for t, f in enumerate(tris):                                       # each triangle in its quad
+        assert set(f) <= set(quads[owner[t]])
