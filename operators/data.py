@@ -12,6 +12,7 @@ import numpy as np
 
 from ..solver import (DegenerateError, LandmarkError, NonManifoldError, OrientationError, PlasticState,
                       SolverError)
+from ..solver.symmetry import mirror_fan, mirror_partners
 
 STATE = "plastic_deform_state"  # mesh ID property: (m, 6) plastic state, flattened
 STATE_TRIS = "plastic_deform_tris"  # fingerprint of the loop triangles the state belongs to
@@ -79,7 +80,20 @@ def _coords(points):
     return co.reshape(-1, 3).astype(np.float64)
 
 
-def triangles(mesh):
+def triangles(mesh, mirror_about="", verts=None):
+    """(t, 3) triangles and the polygon (t,) each belongs to: Blender's loop triangles, or, for a
+    symmetric solve about axis ``mirror_about`` (with the Basis ``verts``), the polygons fanned
+    so that mirror polygons give mirror triangles (``solver.symmetry.mirror_fan``)."""
+    if mirror_about:
+        loops = np.empty(len(mesh.loops), np.int32)
+        mesh.loops.foreach_get("vertex_index", loops)
+        sizes = np.empty(len(mesh.polygons), np.int32)
+        mesh.polygons.foreach_get("loop_total", sizes)
+        starts = np.empty(len(mesh.polygons), np.int32)
+        mesh.polygons.foreach_get("loop_start", starts)
+        polys = [loops[a:a + k] for a, k in zip(starts, sizes)]
+        tris, owner = mirror_fan(polys, mirror_partners(verts, mirror_about))
+        return tris.astype(np.int32), owner.astype(np.int32)
     mesh.calc_loop_triangles()
     tris = np.empty(len(mesh.loop_triangles) * 3, np.int32)
     mesh.loop_triangles.foreach_get("vertices", tris)
@@ -170,7 +184,9 @@ def gather(obj, **overrides):
         raise PlasticError(f"Object '{obj.name}' has zero scale on some axis. Apply or fix its scale.")
 
     verts = base_coords(mesh)
-    tris, polys = triangles(mesh)
+    settings = obj.plastic_deform
+    solver_settings = settings.solver_settings(**overrides)
+    tris, polys = triangles(mesh, solver_settings.symmetry, verts)
     if len(tris) == 0:
         raise PlasticError(f"'{obj.name}' has no faces. Plastic Deform needs a surface.")
     topo = topology(mesh)
@@ -203,7 +219,6 @@ def gather(obj, **overrides):
         raise PlasticError(f"Every landmark of '{obj.name}' has weight 0. Give at least one a "
                            "positive weight.")
     targets = to_object(obj, np.array([pulls[v][1] for v in order]))
-    settings = obj.plastic_deform
     lo, hi = verts.min(axis=0), verts.max(axis=0)
     return Problem(
         name=obj.name, uid=obj.session_uid, vertices=verts, triangles=tris, polygons=polys,
@@ -211,7 +226,7 @@ def gather(obj, **overrides):
         weights=np.array([pulls[v][2] for v in order], np.float64),
         fixed=np.array(sorted(fixed), np.int64), empties=[pulls[v][0].name for v in order],
         protect=group_weights(obj, settings.protect_group, "Protect"),
-        settings=settings.solver_settings(**overrides),
+        settings=solver_settings,
         warm_start=saved_state(mesh, tris, topo, verts) if settings.warm_start else None,
         topology=topo, diag=float(np.linalg.norm(hi - lo)) or 1.0,
         scale=float(abs(np.linalg.det(m[:3, :3])) ** (1.0 / 3.0)),

@@ -2,13 +2,14 @@
 
 On file load everything running stops first (the bakes put their objects back while they
 exist), then the session forgets its records; undo and redo cancel the running solves (their
-results would land on a state the artist has left). Live adds its ``depsgraph_update_post``
+results would land on a state the artist has left); after each depsgraph update a moved landmark's
+mirror partner follows it (``mirror.follow``). Live adds its ``depsgraph_update_post``
 handler itself, only while some object is live (``live._install``); ``stop_all`` removes it.
 """
 
 import bpy
 
-from . import bake, jobs, live
+from . import bake, jobs, live, mirror
 from .state import session
 
 
@@ -37,7 +38,8 @@ def on_undo_pre(*_args):
 
 
 HANDLERS = (("load_pre", on_load_pre), ("load_post", on_load_post),
-            ("undo_pre", on_undo_pre), ("redo_pre", on_undo_pre))
+            ("undo_pre", on_undo_pre), ("redo_pre", on_undo_pre),
+            ("depsgraph_update_post", mirror.follow))
 TIMERS = (live.tick,)  # each registers itself while it has work (headless: never)
 
 

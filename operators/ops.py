@@ -6,6 +6,8 @@ import numpy as np
 from bpy.props import BoolProperty, StringProperty
 from mathutils import Vector
 
+from ..solver.errors import list_some
+from ..solver.symmetry import mirror_partners
 from . import api, data, jobs
 from .common import cancel_modal, leave_edit_mode, modal_tick, run_modal
 
@@ -25,6 +27,33 @@ def _landmark_collection(obj, scene):
 def _bind(empty, obj, vertex, rest, topo):
     lm = empty.plastic_landmark
     lm.target, lm.vertex, lm.rest, lm.topology = obj, int(vertex), rest, topo
+
+
+def _mirror_partners(obj, bm, made, axis, new_landmark):
+    """Give each new landmark Empty (``made``: vertex -> Empty) a partner Empty at its vertex's
+    mirror partner, reusing a landmark already bound there, and link the two. Returns (number of
+    Empties added, vertices without a partner)."""
+    rest = data.base_coords(obj.data)
+    partner = mirror_partners(rest, axis)
+    topo = data.topology(obj.data)
+    existing = {e.plastic_landmark.vertex: e for e in data.landmark_empties(obj)
+                if e.plastic_landmark.topology == topo}
+    bm.verts.ensure_lookup_table()
+    added, lonely = 0, []
+    for index, empty in list(made.items()):
+        mate_vertex = int(partner[index])
+        if mate_vertex < 0:
+            lonely.append(index)
+            continue
+        if mate_vertex == index:                     # on the plane: its own partner
+            continue
+        mate = existing.get(mate_vertex)
+        if mate is None:
+            mate = existing[mate_vertex] = new_landmark(
+                mate_vertex, bm.verts[mate_vertex].co.copy(), rest[mate_vertex])
+            added += 1
+        empty.plastic_landmark.mirror, mate.plastic_landmark.mirror = mate, empty
+    return added, lonely
 
 
 def _bind_nearest(obj, empties, points, coll=None):
@@ -79,10 +108,8 @@ class PLASTIC_DEFORM_OT_add_landmarks(bpy.types.Operator):
         coll = _landmark_collection(obj, context.scene)
         size = max(0.015 * obj.dimensions.length, 1e-4)
         mw = obj.matrix_world
-        added = 0
-        for index, shown, rest in picked:
-            if index in bound:
-                continue
+
+        def new_landmark(index, shown, rest):
             empty = bpy.data.objects.new(f"{obj.name} Landmark", None)
             empty.empty_display_type = 'SPHERE'
             empty.empty_display_size = size
@@ -90,10 +117,21 @@ class PLASTIC_DEFORM_OT_add_landmarks(bpy.types.Operator):
             _bind(empty, obj, index, rest, topo)
             empty.plastic_landmark.anchor = self.anchor
             coll.objects.link(empty)
-            added += 1
-        skipped = len(picked) - added
-        self.report({'INFO'}, f"Added {added} landmarks to '{obj.name}'"
-                    + (f" ({skipped} vertices already had one)." if skipped else "."))
+            return empty
+
+        made = {index: new_landmark(index, shown, rest) for index, shown, rest in picked
+                if index not in bound}
+        added, skipped = len(made), len(picked) - len(made)
+        note = f" ({skipped} vertices already had one)" if skipped else ""
+        axis = obj.plastic_deform.symmetry_axis()
+        if axis:
+            mates, lonely = _mirror_partners(obj, bm, made, axis, new_landmark)
+            added += mates
+            if lonely:
+                note += (f"; {len(lonely)} selected vertices have no mirror partner about "
+                         f"{axis.upper()} (the mesh is not symmetric there): {list_some(lonely)}")
+        self.report({'WARNING'} if axis and lonely else {'INFO'},
+                    f"Added {added} landmarks to '{obj.name}'{note}.")
         return {'FINISHED'}
 
 

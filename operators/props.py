@@ -70,6 +70,10 @@ class Landmark(bpy.types.PropertyGroup):
     weight: FloatProperty(
         name="Weight", default=1.0, min=0.0, soft_max=10.0,
         description="How strongly this landmark pulls compared to the others")
+    mirror: PointerProperty(
+        type=bpy.types.Object, name="Mirror Partner",
+        description="The landmark Empty bound to this vertex's mirror partner (symmetric edits): "
+        "moving either one moves the other mirrored")
 
 
 class MeshSettings(bpy.types.PropertyGroup):
@@ -103,6 +107,17 @@ class MeshSettings(bpy.types.PropertyGroup):
         description="Like Proportional Editing: the shape changes only within this distance of "
         "the pulled landmarks, in % of the mesh size (bounding-box diagonal, straight-line), and "
         "blends smoothly into the untouched rest. 0 = no limit")
+    symmetry: EnumProperty(
+        name="Symmetry", default='MESH',
+        items=[('MESH', "Mesh", "Follow the mesh's own X / Y / Z Symmetry setting (Edit Mode "
+                "header; the first axis turned on)"),
+               ('NONE', "Off", "No symmetry"),
+               ('X', "X", "Mirror about the plane through the mesh's centre, normal to X"),
+               ('Y', "Y", "Mirror about the plane through the mesh's centre, normal to Y"),
+               ('Z', "Z", "Mirror about the plane through the mesh's centre, normal to Z")],
+        description="Symmetric edits: Add Landmarks also adds each vertex's mirror partner, "
+        "moving a landmark moves its partner mirrored, and the result is exactly mirror "
+        "symmetric (the mesh must be symmetric)")
     protect_group: StringProperty(
         name="Protect Group",
         description="Vertex group painted over regions that must keep their shape: weight 1 "
@@ -176,8 +191,16 @@ class MeshSettings(bpy.types.PropertyGroup):
         type=bpy.types.Collection, name="Landmarks",
         description="Collection that holds this mesh's landmark Empties")
 
+    def symmetry_axis(self):
+        """"x", "y", "z" or "" (off): the panel's Symmetry, or the mesh's own for 'MESH'."""
+        if self.symmetry == 'MESH':
+            mesh = self.id_data.data
+            return next((a for a in "xyz" if getattr(mesh, f"use_mirror_{a}", False)), "")
+        return "" if self.symmetry == 'NONE' else self.symmetry.lower()
+
     def solver_settings(self, **overrides):
         values = {name: _clean(getattr(self, name)) for name in SOLVER_FIELDS}
+        values["symmetry"] = self.symmetry_axis()
         values["falloff"] = _clean(self.falloff / 100.0)
         values["beta"] = _clean(self.beta) if self.custom_bias else None
         values.update(overrides)

@@ -66,6 +66,11 @@ class PLASTIC_DEFORM_PT_main(_Panel, bpy.types.Panel):
         layout.prop_search(s, "anchor_group", obj, "vertex_groups", text="Anchors")
         layout.row().prop(s, "mode", expand=True)
         layout.prop(s, "falloff")
+        row = layout.row()
+        row.prop(s, "symmetry")
+        axis = s.symmetry_axis()
+        if s.symmetry == 'MESH':
+            row.label(text=axis.upper() if axis else "Off")
         layout.prop_search(s, "protect_group", obj, "vertex_groups", text="Protect")
         self.draw_solve(layout, obj)
 
