@@ -8,6 +8,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.sparse as sp
 
 from . import warm_start as warm
 from .backend import get_backend
@@ -194,22 +195,24 @@ class SolveResult:
 class NormalizedProblem:
     """One solve's fixed data on the normalized mesh: DoFs with anchors and gauges, the shell,
     landmark selection and weights, and the rigid DoFs of components the anchors do not pin.
+    Landmark ``ℓ`` sits at ``(W @ x)[ℓ]``: ``W`` (k, n) csr holds identity rows for vertex
+    landmarks and barycentric rows for surface points (:func:`~.mesh.check_landmarks`).
     (The add-on's ``operators.data.Problem`` is another thing: a Blender object's gathered input.)"""
 
-    def __init__(self, X, topology, landmarks, targets, weights, fixed, settings, scale, messages,
+    def __init__(self, X, topology, W, targets, weights, fixed, settings, scale, messages,
                  reuse, protect):
         n = len(X)
-        self.X, self.landmarks, self.targets, self.messages = X, landmarks, targets, messages
+        self.X, self.W, self.targets, self.messages = X, W, targets, messages
         self.face_component = topology.face_component
         self.scale, self.to_diag100 = scale, 100.0 / scale
         fixed_mask = np.zeros((n, 3), bool)
         fixed_mask[fixed] = True
         fixed_mask[~topology.referenced] = True
         frames, self.rigid = {}, []
-        self.landmark_group = np.full(len(landmarks), -1)
+        self.landmark_group = np.full(W.shape[0], -1)
         is_anchor = np.zeros(n, bool)
         is_anchor[fixed] = True
-        lm_comp = topology.vertex_component[landmarks]
+        lm_comp = topology.vertex_component[W.indices[W.indptr[:-1]]]  # a face is in one part
         loose = []
         for c in range(topology.n_components):
             verts = np.flatnonzero(topology.vertex_component == c)
@@ -239,7 +242,7 @@ class NormalizedProblem:
             size = int((topology.vertex_component == c).sum())
             messages.append(f"part {c} ({size} vertices) has no landmark or anchor: "
                             + (f"follows part {hosts[c]}" if c in hosts else "left in place"))
-        self.locality = locality(X, topology.faces, landmarks, targets, settings.mode,
+        self.locality = locality(X, topology.faces, W @ X, targets, settings.mode,
                                  settings.falloff, protect)
         # Vertices that cannot move: their input coordinates are returned bit for bit.
         self.stationary = fixed_mask.all(axis=1)
@@ -266,7 +269,8 @@ class NormalizedProblem:
         # The shell's own thickness is that of its first solve: the loop takes each stage's
         # thickness from it (Shell.with_thickness) and never changes it.
         self.dofs, self.shell = reuse.get("shell", self.shell_key, build)
-        self.C = self.dofs.x_to_free_rows(landmarks)
+        support = np.unique(W.indices)
+        self.C = (sp.kron(W[:, support], sp.eye(3)) @ self.dofs.x_to_free_rows(support)).tocsr()
         self.weights = weights / weights.sum()
         self.sqrt_w = np.sqrt(settings.landmark_weight * self.weights)
 
@@ -283,7 +287,7 @@ def _as_cancel(cancel):
 class Setup:
     """A validated, normalized problem ready to iterate: ``X = (vertices − center) / scale``."""
     vertices: np.ndarray
-    landmarks: np.ndarray
+    W: object                 # (k, n) csr: landmark ℓ at (W @ vertices)[ℓ]
     targets: np.ndarray
     topology: object
     center: np.ndarray
@@ -307,8 +311,9 @@ def prepare(vertices, triangles, landmarks, targets, fixed=(), settings=None, we
     check_geometry(vertices, triangles)
     topology = reuse.get("topology", fingerprint(triangles, len(vertices), backend.name),
                          lambda: backend.topology(triangles, len(vertices)))
-    landmarks, targets, fixed, weights = check_landmarks(
-        len(vertices), landmarks, targets, fixed, weights, referenced=topology.referenced)
+    W, targets, fixed, weights = check_landmarks(
+        len(vertices), landmarks, targets, fixed, weights, referenced=topology.referenced,
+        triangles=triangles)
     protect = check_protect(len(vertices), protect)
     messages = []
     if len(topology.nonmanifold_vertices):
@@ -318,18 +323,20 @@ def prepare(vertices, triangles, landmarks, targets, fixed=(), settings=None, we
     center, scale = (lo + hi) / 2, float(np.linalg.norm(hi - lo))
     X = (vertices - center) / scale
     X[~topology.referenced] = 0.0
-    problem = NormalizedProblem(X, topology, landmarks, (targets - center) / scale, weights, fixed,
+    problem = NormalizedProblem(X, topology, W, (targets - center) / scale, weights, fixed,
                                 settings, scale, messages, reuse, protect)
     gn = GaussNewton(problem, settings, backend, Timings(), reuse)
-    return Setup(vertices, landmarks, targets, topology, center, scale, problem, gn, backend, messages)
+    return Setup(vertices, W, targets, topology, center, scale, problem, gn, backend, messages)
 
 
 def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, *,
           progress=None, cancel=None, warm_start=None, weights=None, reuse=None, protect=None):
     """Deform a triangle mesh so landmark vertices reach their targets (Wen, Wang, Barbič).
 
-    vertices (n, 3), triangles (m, 3) consistently oriented; landmarks (k,) vertex indices with
-    targets (k, 3); fixed: anchor vertices held at their rest positions; weights (k,) per-landmark.
+    vertices (n, 3), triangles (m, 3) consistently oriented; landmarks: k vertex indices, or a
+    list whose entries are vertex indices or surface points ``(face, (w0, w1, w2))`` (the point
+    ``Σ w_i vertices[triangles[face, i]]``, w ≥ 0 summing to 1), with targets (k, 3); fixed:
+    anchor vertices held at their rest positions; weights (k,) per-landmark.
     progress(iteration, vertices) is called once per Gauss-Newton iteration (index 0 = start);
     cancel is a threading.Event or a callable returning True to stop (the best iterate so far is
     returned with ``cancelled=True``); warm_start is a :class:`PlasticState` on the same triangles;
@@ -346,7 +353,7 @@ def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, *,
     setup = prepare(vertices, triangles, landmarks, targets, fixed, settings, weights, reuse,
                     protect)
     gn, topology = setup.gn, setup.topology
-    vertices, landmarks, targets = setup.vertices, setup.landmarks, setup.targets
+    vertices, W, targets = setup.vertices, setup.W, setup.targets
     center, scale, m = setup.center, setup.scale, len(topology.faces)
     if warm_start is not None and warm_start.as_array().shape != (m, 6):
         raise SolverError(f"warm start has {len(warm_start.s)} triangles, the mesh has {m}")
@@ -390,7 +397,7 @@ def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, *,
         out = output(gn.positions(run.state.x, run.state.motions))
         p = run.state.p
         warm.keep(reuse, warm.kept_key(shell_key, backend, run.stage.thickness, p, out), run.state)
-    err = np.linalg.norm(out[landmarks] - targets, axis=1).max() * 100.0 / scale
+    err = np.linalg.norm(W @ out - targets, axis=1).max() * 100.0 / scale
     stage = run.stage
     plastic = PlasticState.from_array(p, stage.alpha, stage.thickness, out.copy(), stage.beta,
                                       stage.spread)

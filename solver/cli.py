@@ -11,7 +11,10 @@ Contract (docs/design.md §10)::
 - ``LANDMARKS.json``: ``{"landmarks": [{"vertex": 12, "target": [x, y, z]}, ...],
   "fixed": [0, 1, 2], "protect": [[vertex, weight], ...], "settings": {"mode": "grow", ...}}``.
   ``fixed``, ``protect`` (weights in [0, 1] that keep a region's plastic state at the input) and
-  ``settings`` are optional; a landmark may carry ``"weight"``. Setting names must be fields of
+  ``settings`` are optional; a landmark may carry ``"weight"``. A landmark anywhere on the
+  surface is ``{"face": f, "barycentric": [w0, w1, w2], "target": [x, y, z]}``: the point
+  ``Σ w_i`` of triangle ``f``'s corners (w ≥ 0, Σ w = 1 within 1e-6), ``f`` counting the
+  triangles of the fan-triangulated mesh (the faces themselves on a triangle mesh). Setting names must be fields of
   :class:`plastic_deform.solver.Settings` (unknown names are an error); command-line flags
   override the JSON settings. Unknown keys elsewhere only draw a warning.
 - ``--report``: JSON with ``iterations`` (index, objective, landmark_rms, landmark_max, step,
@@ -117,7 +120,11 @@ def _is_number(x):
 def parse_landmarks(data, source="landmarks"):
     """Validate the structure of a landmarks JSON document.
 
-    Returns ``(landmarks list[int], targets list[list[float]], fixed list[int], weights
+    A landmark is ``{"vertex": i, "target": [x, y, z]}`` or a surface point ``{"face": f,
+    "barycentric": [w0, w1, w2], "target": [x, y, z]}`` (``f`` indexes the triangles of the
+    triangulated mesh); either may have a ``"weight"``.
+
+    Returns ``(landmarks list[int | (int, list[float])], targets list[list[float]], fixed list[int], weights
     list[float] or None, settings dict, protect list[[int, float]] or None, warnings
     list[str])``. Value checks (ranges, NaN, duplicates) are left to the solver
     (:func:`~plastic_deform.solver.mesh.check_landmarks`, :func:`~.locality.check_protect`).
@@ -140,13 +147,24 @@ def parse_landmarks(data, source="landmarks"):
         where = f"{source}: landmarks[{i}]"
         if not isinstance(entry, dict):
             raise InputError(f"{where}: expected an object {{\"vertex\": i, \"target\": [x, y, z]}}")
+        surface = "face" in entry
         for key in entry:
-            if key not in ("vertex", "target", "weight"):
+            if key not in ("face", "barycentric", "target", "weight") if surface else \
+                    key not in ("vertex", "target", "weight"):
                 warnings.append(f"{where}: ignoring unknown key {key!r}")
-        if "vertex" not in entry or "target" not in entry:
+        if surface and ("barycentric" not in entry or "target" not in entry):
+            raise InputError(f"{where}: needs \"face\", \"barycentric\" and \"target\"")
+        if not surface and ("vertex" not in entry or "target" not in entry):
             raise InputError(f"{where}: needs \"vertex\" and \"target\"")
-        vertex, target = entry["vertex"], entry["target"]
-        if not _is_int(vertex):
+        vertex, target = entry.get("vertex"), entry["target"]
+        if surface:
+            face, bary = entry["face"], entry["barycentric"]
+            if not _is_int(face):
+                raise InputError(f"{where}.face must be an integer triangle index, got {face!r}")
+            if not (isinstance(bary, list) and len(bary) == 3 and all(_is_number(c) for c in bary)):
+                raise InputError(f"{where}.barycentric must be a list of 3 numbers, got {json.dumps(bary)}")
+            vertex = (face, [float(c) for c in bary])
+        elif not _is_int(vertex):
             raise InputError(f"{where}.vertex must be an integer vertex index, got {vertex!r}")
         if not (isinstance(target, list) and len(target) == 3 and all(_is_number(c) for c in target)):
             raise InputError(f"{where}.target must be a list of 3 numbers, got {json.dumps(target)}")
@@ -306,7 +324,8 @@ def run_solve(args, err=sys.stderr):
     referenced = np.zeros(len(vertices), dtype=bool)
     referenced[triangles.reshape(-1)] = True
     # Fail fast on landmark problems (solve() checks again, along with the mesh).
-    check_landmarks(len(vertices), landmarks, targets, fixed, weights, referenced=referenced)
+    check_landmarks(len(vertices), landmarks, targets, fixed, weights, referenced=referenced,
+                    triangles=triangles)
 
     settings = make_settings(json_settings, {k: getattr(args, k) for k in FLAG_SETTINGS})
     header = [
@@ -332,7 +351,7 @@ def run_solve(args, err=sys.stderr):
         kwargs["protect"] = protect
     with _interrupt_cancels(cancel, say):
         result = solve(
-            vertices, triangles, np.asarray(landmarks, dtype=np.int64),
+            vertices, triangles, landmarks,
             np.asarray(targets, dtype=np.float64).reshape(-1, 3), **kwargs,
         )
     say_header()

@@ -196,7 +196,7 @@ class GaussNewton:
         """r = (r_ℓ (3k,), r_L (6m,), r_b (6m,)) of the module docstring at (p, x̃, motions)."""
         pb = self.pb
         y = self.positions(x, motions)
-        r_l = pb.sqrt_w[:, None] * (y[pb.landmarks] - pb.targets)
+        r_l = pb.sqrt_w[:, None] * (pb.W @ y - pb.targets)
         r_L = np.sqrt(self.stage.alpha) * (self.L @ p)
         r_b = np.sqrt(self.bias * self.free) * (p - self.p0)
         return r_l.ravel(), r_L, r_b
@@ -208,14 +208,14 @@ class GaussNewton:
     def _landmark_operators(self, state):
         """√w-scaled Cq = blockdiag(Q_ℓ) C (3k x n_free) and rigid Jacobian (3k x n_rigid)."""
         pb = self.pb
-        k = len(pb.landmarks)
+        k = pb.W.shape[0]
         blocks = np.tile(np.eye(3), (k, 1, 1))
         Jr = np.zeros((k, 3, pb.n_rigid))
         col = 0
         for g, (group, motion) in enumerate(zip(pb.rigid, state.motions)):
             mine = pb.landmark_group == g
             blocks[mine] = motion[0]
-            Jr[mine, :, col:col + group.size] = group.jacobian(state.x[pb.landmarks[mine]], motion)
+            Jr[mine, :, col:col + group.size] = group.jacobian((pb.W @ state.x)[mine], motion)
             col += group.size
         Sw = np.repeat(pb.sqrt_w, 3)
         Cq = sp.diags(Sw) @ _block_diagonal(blocks) @ pb.C
@@ -481,5 +481,5 @@ class GaussNewton:
 
     def _report(self, index, state, res, phi, step, clock):
         pb = self.pb
-        d = np.linalg.norm(self.positions(state.x, state.motions)[pb.landmarks] - pb.targets, axis=1) * pb.scale
+        d = np.linalg.norm(pb.W @ self.positions(state.x, state.motions) - pb.targets, axis=1) * pb.scale
         return Iteration(index, phi, float(np.sqrt((d ** 2).mean())), float(d.max()), step, clock())

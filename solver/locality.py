@@ -78,10 +78,11 @@ class Locality:
             self.radii[0] * spread >= self.distance.max()
 
 
-def pulled_landmarks(X, landmarks, targets):
-    """Indices into ``landmarks`` of the pulled ones (all of them when none moved)."""
-    moved = np.linalg.norm(targets - X[landmarks], axis=1) > PULLED
-    return np.flatnonzero(moved) if moved.any() else np.arange(len(landmarks))
+def pulled_landmarks(rest, targets):
+    """Indices of the pulled landmarks (all of them when none moved), from their rest positions
+    (k, 3) and targets (k, 3)."""
+    moved = np.linalg.norm(targets - rest, axis=1) > PULLED
+    return np.flatnonzero(moved) if moved.any() else np.arange(len(rest))
 
 
 def face_distances(X, faces, points):
@@ -123,19 +124,19 @@ def check_protect(n_vertices, protect):
     return weights
 
 
-def locality(X, faces, landmarks, targets, mode, falloff, protect):
+def locality(X, faces, rest, targets, mode, falloff, protect):
     """The :class:`Locality` of a solve on the normalized mesh (diagonal 1).
 
-    X (n, 3), faces (m, 3), landmarks (k,) with targets (k, 3); mode "edit" or "grow";
+    X (n, 3), faces (m, 3), the landmarks' rest positions (k, 3) with targets (k, 3); mode "edit" or "grow";
     falloff R (0 = everywhere); protect (n,) weights in [0, 1].
     """
     frozen, d = np.zeros(len(faces), bool), None
-    pulled = pulled_landmarks(X, landmarks, targets)
+    pulled = pulled_landmarks(rest, targets)
     if mode == "edit" or falloff > 0:
-        d = face_distances(X, faces, X[landmarks[pulled]])
+        d = face_distances(X, faces, rest[pulled])
     if falloff > 0:
         frozen |= d > falloff
-    r0 = max(NEAR_RADIUS, np.linalg.norm(targets - X[landmarks], axis=1)[pulled].max())
+    r0 = max(NEAR_RADIUS, np.linalg.norm(targets - rest, axis=1)[pulled].max())
     radii = (falloff / 3, falloff) if falloff > 0 else (r0, r0 + RAMP)
     omega = face_protection(faces, protect)
     frozen |= omega >= 1.0

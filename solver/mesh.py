@@ -6,7 +6,8 @@
   triangle is the edge *opposite* its local vertex ``e``), boundary, components; raises
   :class:`MeshError` for non-manifold edges, inconsistent orientation, repeated vertices.
 - :func:`check_geometry`: non-finite coordinates, degenerate triangles.
-- :func:`check_landmarks`: normalizes and validates landmarks, targets, anchors and weights.
+- :func:`check_landmarks`: normalizes and validates landmarks (vertices or surface points),
+  targets, anchors and weights.
 
 Every error names the problem and carries the offending indices (``err.elements``).
 """
@@ -541,26 +542,91 @@ def _int_indices(values, what):
     return arr.astype(np.int64)
 
 
-def check_landmarks(n_vertices, landmarks, targets, fixed=(), weights=None, referenced=None):
+#: How far a surface landmark's barycentric weights may sum from 1 (they are then normalized).
+BARYCENTRIC_TOLERANCE = 1e-6
+
+
+def _landmark_entries(landmarks):
+    """Split a landmark list into vertex indices and surface points.
+
+    Returns ``(vertex (k,) int64, face (k,) int64, bary (k, 3) float64, on_vertex (k,) bool)``:
+    entry ``i`` is vertex ``vertex[i]`` where ``on_vertex[i]``, else the surface point
+    ``(face[i], bary[i])``. A list of plain indices takes the vectorized path of
+    :func:`_int_indices`.
+    """
+    entries = landmarks if isinstance(landmarks, (list, tuple)) else None
+    if entries is None or not any(_is_surface_point(e) for e in entries) and _is_rectangular(entries):
+        vertex = _int_indices(landmarks, "landmarks")
+        k = vertex.size
+        return vertex, np.zeros(k, np.int64), np.zeros((k, 3)), np.ones(k, bool)
+    k = len(entries)
+    vertex, face, bary = np.zeros(k, np.int64), np.zeros(k, np.int64), np.zeros((k, 3))
+    on_vertex = np.ones(k, bool)
+    for i, e in enumerate(entries):
+        if _is_surface_point(e):
+            f, w = e
+            if not isinstance(f, (int, np.integer)) or isinstance(f, (bool, np.bool_)):
+                raise LandmarkError(f"landmark #{i}: the face must be an integer index, got {f!r}",
+                                    landmarks=[i])
+            try:
+                bary[i] = np.asarray(w, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise LandmarkError(f"landmark #{i} (face {f}): barycentric weights must be "
+                                    f"3 numbers, got {w!r}", landmarks=[i]) from None
+            face[i], on_vertex[i] = f, False
+        elif isinstance(e, (int, np.integer)) and not isinstance(e, (bool, np.bool_)):
+            vertex[i] = e
+        else:
+            raise LandmarkError(f"landmark #{i} must be a vertex index or (face, (w0, w1, w2)), "
+                                f"got {e!r}", landmarks=[i])
+    return vertex, face, bary, on_vertex
+
+
+def _is_rectangular(entries):
+    """True if numpy can make an array of ``entries`` (a ragged list goes entry by entry)."""
+    try:
+        np.asarray(entries)
+    except ValueError:
+        return False
+    return True
+
+
+def _is_surface_point(entry):
+    """True for ``(face, (w0, w1, w2))``: a pair whose second item is a sequence of three."""
+    return (isinstance(entry, (list, tuple)) and len(entry) == 2
+            and isinstance(entry[1], (list, tuple, np.ndarray)) and len(entry[1]) == 3)
+
+
+def check_landmarks(n_vertices, landmarks, targets, fixed=(), weights=None, referenced=None,
+                    triangles=None):
     """Validate and normalize landmarks, targets, anchors and weights.
 
-    Returns ``(landmarks (k,) int64, targets (k, 3) float64, fixed (f,) int64 sorted unique,
-    weights (k,) float64)``. Landmark order is kept; a vertex listed twice with identical
-    (bitwise equal) target and weight is merged into its first occurrence. ``weights`` may be
-    None (all 1), a scalar or a (k,) array.
+    A landmark is a vertex index or a surface point ``(face, (w0, w1, w2))`` on triangle
+    ``triangles[face] = (a, b, c)`` at ``w0 X_a + w1 X_b + w2 X_c`` (w ≥ 0, Σw = 1 within
+    ``BARYCENTRIC_TOLERANCE``, then normalized to sum 1 exactly).
+
+    Returns ``(W (k, n) csr float64, targets (k, 3) float64, fixed (f,) int64 sorted unique,
+    weights (k,) float64)``: landmark ``i`` sits at ``(W @ X)[i]``; a vertex landmark's row is a
+    row of the identity, a surface point's has its three barycentric weights (zeros dropped).
+    Landmark order is kept; a vertex listed twice with identical (bitwise equal) target and
+    weight is merged into its first occurrence (surface points are never merged). ``weights``
+    may be None (all 1), a scalar or a (k,) array.
 
     Raises :class:`LandmarkError` for: no landmarks (with or without fixed vertices), wrong
     shapes, indices out of range (``landmarks=`` positions in the landmark list, or
     ``vertices=`` for fixed), non-finite targets (``landmarks=`` positions), the same vertex
     with different targets or weights (``vertices=``), negative or non-finite weights
-    (``landmarks=`` positions), a vertex that is both fixed and a landmark (``vertices=``).
+    (``landmarks=`` positions), a vertex that is both fixed and a landmark (``vertices=``), a
+    surface point with a face out of range or bad barycentric weights, or on fixed vertices only
+    (``landmarks=`` positions).
 
     ``referenced``: optional (n,) bool mask of vertices used by a triangle
     (``Topology.referenced``); a landmark on an unreferenced vertex is then an error
     (``vertices=``). Fixed unreferenced vertices are allowed (they stay put anyway).
+    ``triangles`` (m, 3): needed for surface points.
     """
     n = int(n_vertices)
-    lm = _int_indices(landmarks, "landmarks")
+    lm, face, bary, on_vertex = _landmark_entries(landmarks)
     fx = _int_indices(fixed, "fixed")
     if lm.size == 0:
         if fx.size == 0:
@@ -569,6 +635,10 @@ def check_landmarks(n_vertices, landmarks, targets, fixed=(), weights=None, refe
             f"no landmarks: {fx.size} fixed vertices but no landmark to move", vertices=np.unique(fx)
         )
     k = lm.size
+
+    def named(i):
+        return f"#{i} (vertex {lm[i]})" if on_vertex[i] else f"#{i} (face {face[i]})"
+
     try:
         tg = np.asarray(targets, dtype=np.float64) if not _is_empty(targets) else np.zeros((0, 3))
     except (TypeError, ValueError):
@@ -589,13 +659,16 @@ def check_landmarks(n_vertices, landmarks, targets, fixed=(), weights=None, refe
         if w.shape != (k,):
             raise LandmarkError(f"weights must have shape ({k},) for {k} landmarks, got {w.shape}")
 
-    out = np.flatnonzero((lm < 0) | (lm >= n))
+    out = np.flatnonzero(on_vertex & ((lm < 0) | (lm >= n)))
     if out.size:
         raise LandmarkError(
             f"{out.size} landmarks with vertex index out of range 0..{n - 1}: "
-            + list_some([f"#{i} (vertex {lm[i]})" for i in out]),
+            + list_some([named(i) for i in out]),
             landmarks=out,
         )
+    if not on_vertex.all():
+        tris = np.zeros((0, 3), np.int64) if triangles is None else np.asarray(triangles).reshape(-1, 3)
+        _check_surface_points(face, bary, on_vertex, len(tris), named)
     out = np.flatnonzero((fx < 0) | (fx >= n))
     if out.size:
         raise LandmarkError(
@@ -606,34 +679,35 @@ def check_landmarks(n_vertices, landmarks, targets, fixed=(), weights=None, refe
     if bad.size:
         raise LandmarkError(
             f"{bad.size} landmarks with non-finite targets: "
-            + list_some([f"#{i} (vertex {lm[i]})" for i in bad]),
+            + list_some([named(i) for i in bad]),
             landmarks=bad,
         )
     bad = np.flatnonzero(~(np.isfinite(w) & (w >= 0)))
     if bad.size:
         raise LandmarkError(
             f"{bad.size} landmarks with negative or non-finite weights: "
-            + list_some([f"#{i} (vertex {lm[i]}, weight {w[i]:g})" for i in bad]),
+            + list_some([f"{named(i)[:-1]}, weight {w[i]:g})" for i in bad]),
             landmarks=bad,
         )
 
-    # Duplicates: merge identical, reject conflicting.
-    uniq, first, inv = np.unique(lm, return_index=True, return_inverse=True)
-    inv = inv.reshape(-1)
-    if uniq.size < k:
-        conflict = np.any(tg != tg[first[inv]], axis=1) | (w != w[first[inv]])
+    # Duplicate vertices: merge identical, reject conflicting.
+    at = np.flatnonzero(on_vertex)
+    uniq, first, inv = np.unique(lm[at], return_index=True, return_inverse=True)
+    first, inv = at[first], inv.reshape(-1)
+    if uniq.size < at.size:
+        conflict = np.any(tg[at] != tg[first[inv]], axis=1) | (w[at] != w[first[inv]])
         if conflict.any():
-            bad = np.unique(lm[conflict])
+            bad = np.unique(lm[at][conflict])
             raise LandmarkError(
                 f"{bad.size} vertices given as landmarks more than once with different targets "
                 f"or weights: {list_some(bad)}",
                 vertices=bad,
             )
-        keep = np.sort(first)
-        lm, tg, w = lm[keep], tg[keep], w[keep]
+        keep = np.sort(np.concatenate([first, np.flatnonzero(~on_vertex)]))
+        lm, face, bary, on_vertex, tg, w = (a[keep] for a in (lm, face, bary, on_vertex, tg, w))
 
     fx = np.unique(fx)
-    both = np.intersect1d(lm, fx)
+    both = np.intersect1d(lm[on_vertex], fx)
     if both.size:
         if both.size == 1:
             msg = f"vertex {both[0]} is both a landmark and fixed"
@@ -642,8 +716,55 @@ def check_landmarks(n_vertices, landmarks, targets, fixed=(), weights=None, refe
         raise LandmarkError(msg, vertices=both)
 
     if referenced is not None:
-        check_referenced(referenced, lm, "landmarks")
-    return lm, tg, fx, w
+        check_referenced(referenced, lm[on_vertex], "landmarks")
+    W = _landmark_matrix(n, lm, face, bary, on_vertex, triangles)
+    is_fixed = np.zeros(n, bool)
+    is_fixed[fx] = True
+    pinned = np.flatnonzero(~on_vertex & (np.add.reduceat(~is_fixed[W.indices], W.indptr[:-1]) == 0))
+    if pinned.size:
+        raise LandmarkError(
+            f"{pinned.size} surface landmarks on fixed vertices only (they cannot move): "
+            + list_some([f"#{i} (face {face[i]})" for i in pinned]),
+            landmarks=pinned,
+        )
+    return W, tg, fx, w
+
+
+def _check_surface_points(face, bary, on_vertex, m, named):
+    """LandmarkError (``landmarks=``) for the first kind of bad surface point found."""
+    surface = ~on_vertex
+    total = bary.sum(axis=1)
+    for bad, why in (
+        (surface & ((face < 0) | (face >= m)), f"face index out of range 0..{m - 1}"),
+        (surface & ~np.isfinite(bary).all(axis=1), "non-finite barycentric weights"),
+        (surface & (bary < 0).any(axis=1), "negative barycentric weights"),
+        (surface & ~(np.abs(total - 1.0) <= BARYCENTRIC_TOLERANCE),
+         f"barycentric weights not summing to 1 (within {BARYCENTRIC_TOLERANCE:g})"),
+    ):
+        bad = np.flatnonzero(bad)
+        if bad.size:
+            raise LandmarkError(f"{bad.size} surface landmarks with {why}: "
+                                + list_some([named(i) for i in bad]), landmarks=bad)
+
+
+def _landmark_matrix(n, vertex, face, bary, on_vertex, triangles):
+    """W (k, n) csr: identity rows for vertex landmarks, normalized barycentric rows for
+    surface points (explicit zeros dropped, so a (1, 0, 0) point is exactly its vertex)."""
+    k = len(vertex)
+    rows = np.repeat(np.arange(k), 3)
+    if on_vertex.all():
+        cols, vals = np.repeat(vertex, 3), np.tile([1.0, 0.0, 0.0], k)
+    else:
+        tris = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+        corners = np.where(on_vertex[:, None], vertex[:, None], tris[np.where(on_vertex, 0, face)])
+        total = np.where(on_vertex, 1.0, bary.sum(axis=1))[:, None]
+        weights = np.where(on_vertex[:, None], [1.0, 0.0, 0.0], bary / total)
+        cols, vals = corners.ravel(), weights.ravel()
+    import scipy.sparse as sp
+
+    W = sp.csr_matrix((vals, (rows, cols)), shape=(k, n))
+    W.eliminate_zeros()
+    return W
 
 
 def _is_empty(x):

@@ -64,7 +64,7 @@ def initial_motions(problem, prealign, x, start=None):
     motions = []
     for g, (group, (Q0, t0)) in enumerate(zip(pb.rigid, start)):
         mine = pb.landmark_group == g
-        moved = group.apply(x[pb.landmarks[mine]], (Q0, t0))
+        moved = group.apply((pb.W @ x)[mine], (Q0, t0))
         Q, t = group.fit(moved, pb.targets[mine], pb.weights[mine])
         motions.append((Q @ Q0, Q @ t0 + t))  # the fit composed after start (same origin)
     return motions

@@ -42,7 +42,7 @@ def falloff_lines(obj):
     rest = verts[[e.plastic_landmark.vertex for e in empties]]
     targets = data.to_object(obj, np.array([e.matrix_world.translation for e in empties]))
     diag = float(np.linalg.norm(np.ptp(verts, axis=0))) or 1.0
-    pulled = pulled_landmarks(rest / diag, np.arange(len(rest)), targets / diag)
+    pulled = pulled_landmarks(rest / diag, targets / diag)
     local = rings(rest[pulled], falloff * diag)
     return local @ m[:3, :3].T + m[:3, 3]
 

@@ -121,7 +121,7 @@ def test_solve_writes_mesh_and_report(case, fake):
     (call,) = fake.calls
     # triangulated quads, landmarks and anchors as arrays
     assert call["triangles"].shape == (18, 3)
-    assert call["landmarks"].tolist() == [15] and call["targets"].tolist() == [[1.2, 1.1, 0.3]]
+    assert list(call["landmarks"]) == [15] and call["targets"].tolist() == [[1.2, 1.1, 0.3]]
     assert list(call["fixed"]) == [0, 1, 4]
     assert call["weights"] is None
     # JSON settings, overridden by flags
@@ -226,6 +226,19 @@ def test_overwrites_existing_output(case, fake):
          "vertex 15 is both a landmark and fixed"),
         ({"landmarks": [{"vertex": 15, "target": [1, 1, 0]}, {"vertex": 15, "target": [1, 1, 1]}]},
          "more than once with different targets"),
+        ({"landmarks": [{"face": 2, "target": [1, 1, 0]}]},
+         "landmarks[0]: needs \"face\", \"barycentric\" and \"target\""),
+        ({"landmarks": [{"face": "2", "barycentric": [1, 0, 0], "target": [1, 1, 0]}]},
+         "landmarks[0].face must be an integer"),
+        ({"landmarks": [{"face": 2, "barycentric": [1, 0], "target": [1, 1, 0]}]},
+         "landmarks[0].barycentric must be a list of 3 numbers"),
+        ({"landmarks": [{"vertex": 15, "target": [1, 1, 0]},
+                        {"face": 99, "barycentric": [1, 0, 0], "target": [1, 1, 0]}]},
+         "surface landmarks with face index out of range 0..17: #1 (face 99)"),
+        ({"landmarks": [{"face": 2, "barycentric": [0.5, 0.5, 0.5], "target": [1, 1, 0]}]},
+         "surface landmarks with barycentric weights not summing to 1"),
+        ({"landmarks": [{"face": 2, "barycentric": [1.5, -0.5, 0], "target": [1, 1, 0]}]},
+         "surface landmarks with negative barycentric weights: #0 (face 2)"),
     ],
 )
 def test_bad_landmarks_json(case, fake, data, pattern):

@@ -183,3 +183,40 @@ def test_bad_locality_input_exit_2(grid_case, args, settings, protect, message):
     assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
     assert re.search(message, lines[0]), lines[0]
     assert not out.exists()
+
+
+def test_a_face_landmark_solves_end_to_end(grid_case):
+    """{"face", "barycentric", "target"} beside a vertex landmark: the surface point reaches its
+    target (faces count the fan triangles, two per quad: [a, b, c], [a, c, d])."""
+    c = grid_case
+    quad = c["quads"][-1]                                   # the corner quad
+    triangle, bary = 2 * (len(c["quads"]) - 1) + 1, [0.2, 0.3, 0.5]
+    corners = [quad[0], quad[2], quad[3]]
+    target = (np.array(bary) @ c["v"][corners] + [0.0, 0.0, 0.1]).tolist()
+    held = 3 * 7 + 3                                       # a vertex landmark kept at rest
+    c["lm"].write_text(json.dumps({
+        "landmarks": [{"face": triangle, "barycentric": bary, "target": target},
+                      {"vertex": held, "target": c["v"][held].tolist()}],
+        "fixed": c["fixed"], "settings": {"max_iters": 30}}))
+    out, report = c["dir"] / "out.obj", c["dir"] / "report.json"
+    proc = run_cli(c["mesh"], c["lm"], "-o", out, "--report", report, "--backend", "python")
+    assert proc.returncode == 0, proc.stderr
+    rep = json.loads(report.read_text())
+    assert rep["landmark_error_diag100"] <= 0.1, rep["stop_reason"]
+    v2, _ = read_mesh(out)
+    reached = np.array(bary) @ v2[corners]
+    diag = np.linalg.norm(np.ptp(c["v"], axis=0))
+    assert np.linalg.norm(reached - target) * 100 / diag <= 0.1
+    np.testing.assert_allclose(v2[c["fixed"]], c["v"][c["fixed"]], atol=1e-9)
+
+
+def test_a_bad_face_landmark_exit_2(grid_case):
+    c = grid_case
+    c["lm"].write_text(json.dumps({"landmarks": [
+        {"face": 3, "barycentric": [0.2, 0.3, float("nan")], "target": [0, 0, 0]}], "fixed": [0]}))
+    out = c["dir"] / "out.obj"
+    proc = run_cli(c["mesh"], c["lm"], "-o", out)
+    assert proc.returncode == 2
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1 and "non-finite barycentric weights: #0 (face 3)" in lines[0], proc.stderr
+    assert not out.exists()

@@ -70,7 +70,7 @@ def test_falloff_freezes_the_plastic_state_outside_the_radius():
     everywhere = solve(V, F, lm, tg, fixed, Settings(falloff=0.0))
     assert plastic_change(everywhere)[outside].max() > 1e-4
     # Inside, the bias ramps smoothly from the pull out to the radius
-    where = locality(V / diag, F, np.array(lm), np.array(tg) / diag, "edit", radius, np.zeros(len(V)))
+    where = locality(V / diag, F, V[lm] / diag, np.array(tg) / diag, "edit", radius, np.zeros(len(V)))
     assert where.frozen.sum() == outside.sum()
     d = np.linalg.norm(V[F].mean(axis=1) - V[lm[0]], axis=1) / diag
     inside = ~where.frozen
