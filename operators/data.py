@@ -38,7 +38,7 @@ class Problem:
     vertices: np.ndarray  # (n, 3) base (Basis) coordinates, object space
     triangles: np.ndarray  # (m, 3) loop triangles
     polygons: np.ndarray  # (m,) polygon of each loop triangle
-    landmarks: np.ndarray  # (k,) vertex indices
+    landmarks: list  # k vertex indices, then surface points (loop triangle, (w0, w1, w2))
     targets: np.ndarray  # (k, 3) Empty positions, object space
     weights: np.ndarray  # (k,)
     fixed: np.ndarray  # anchor vertex indices
@@ -178,8 +178,12 @@ def gather(obj, **overrides):
 
     fixed = set(anchor_vertices(obj).tolist())
     pulls = {}  # vertex -> (Empty, world position, weight)
+    points = []  # surface landmarks: (Empty, (face, barycentric), object-space target, weight)
     for e in landmark_empties(obj):
         lm = e.plastic_landmark
+        if lm.face >= 0:
+            points.append(_surface_landmark(obj, e, tris, verts, topo))
+            continue
         if lm.vertex < 0 or lm.vertex >= n or lm.topology != topo:
             raise PlasticError(
                 f"The mesh was edited after '{e.name}' was bound (vertex {lm.vertex} no longer "
@@ -194,28 +198,58 @@ def gather(obj, **overrides):
             pulls[lm.vertex] = (e, world, lm.weight)
     for v in fixed:
         pulls.pop(v, None)  # an anchored vertex is held, not pulled
-    if not pulls:
+    if not pulls and all(e.plastic_landmark.anchor for e, *_ in points):
         raise PlasticError(f"'{obj.name}' has no landmarks to pull. Select vertices in Edit Mode "
                            "and use Add Landmarks, then move the Empties (anchors alone move nothing).")
 
     order = sorted(pulls)
-    if not any(pulls[v][2] > 0 for v in order):
+    weights = [pulls[v][2] for v in order] + [p[3] for p in points]
+    if not any(w > 0 for w in weights):
         raise PlasticError(f"Every landmark of '{obj.name}' has weight 0. Give at least one a "
                            "positive weight.")
-    targets = to_object(obj, np.array([pulls[v][1] for v in order]))
+    targets = np.vstack([to_object(obj, np.array([pulls[v][1] for v in order]).reshape(-1, 3))]
+                        + [p[2] for p in points])
     settings = obj.plastic_deform
     lo, hi = verts.min(axis=0), verts.max(axis=0)
     return Problem(
         name=obj.name, uid=obj.session_uid, vertices=verts, triangles=tris, polygons=polys,
-        landmarks=np.array(order, np.int64), targets=targets,
-        weights=np.array([pulls[v][2] for v in order], np.float64),
-        fixed=np.array(sorted(fixed), np.int64), empties=[pulls[v][0].name for v in order],
+        landmarks=[int(v) for v in order] + [p[1] for p in points], targets=targets,
+        weights=np.array(weights, np.float64), fixed=np.array(sorted(fixed), np.int64),
+        empties=[pulls[v][0].name for v in order] + [p[0].name for p in points],
         protect=group_weights(obj, settings.protect_group, "Protect"),
         settings=settings.solver_settings(**overrides),
         warm_start=saved_state(mesh, tris, topo, verts) if settings.warm_start else None,
         topology=topo, diag=float(np.linalg.norm(hi - lo)) or 1.0,
         scale=float(abs(np.linalg.det(m[:3, :3])) ** (1.0 / 3.0)),
         key_name=settings.key_name or "Plastic Deform", new_key=settings.new_key)
+
+
+def _surface_landmark(obj, empty, tris, verts, topo):
+    """``(empty, (face, barycentric), target (1, 3) object space, weight)`` of an Empty bound to
+    a face. Anchors are vertices in the solver (eliminated coordinates), so a locked surface
+    landmark holds by pulling its point to where it is at rest."""
+    lm = empty.plastic_landmark
+    if not (lm.face < len(tris) and lm.topology == topo and tuple(tris[lm.face]) == tuple(lm.corners)):
+        raise PlasticError(
+            f"The mesh was edited after '{empty.name}' was bound (face {lm.face} no longer "
+            "matches). Use Rebind Landmarks, or delete and re-add it.")
+    world = _check_transform(empty, "Empty")[:3, 3]
+    bary = tuple(float(w) for w in lm.barycentric)
+    target = (np.array(bary) @ verts[tris[lm.face]] if lm.anchor else to_object(obj, world))
+    return empty, (int(lm.face), bary), np.reshape(target, (1, 3)), lm.weight
+
+
+def rest_points(verts, tris, empties):
+    """Rest positions (k, 3) of the vertices or surface points ``empties`` are bound to (in
+    ``verts``' space), and the mask (k,) of those whose binding fits the mesh."""
+    rest, valid = np.zeros((len(empties), 3)), np.zeros(len(empties), bool)
+    for i, e in enumerate(empties):
+        lm = e.plastic_landmark
+        if lm.face >= 0 and lm.face < len(tris) and tuple(tris[lm.face]) == tuple(lm.corners):
+            rest[i], valid[i] = np.array(lm.barycentric) @ verts[tris[lm.face]], True
+        elif lm.face < 0 and 0 <= lm.vertex < len(verts):
+            rest[i], valid[i] = verts[lm.vertex], True
+    return rest, valid
 
 
 def saved_state(mesh, tris, topo=None, verts=None):

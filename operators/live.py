@@ -55,7 +55,7 @@ def signature(obj):
     for e in empties:
         lm = e.plastic_landmark
         rows.append(np.array(e.matrix_world, np.float64).ravel())
-        rows.append(np.array([lm.vertex, lm.anchor, lm.weight], np.float64))
+        rows.append(np.array([lm.vertex, lm.face, *lm.barycentric, lm.anchor, lm.weight], np.float64))
     return tuple(np.concatenate(rows).tolist()), tuple(e.name for e in empties)
 
 

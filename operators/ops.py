@@ -25,6 +25,72 @@ def _landmark_collection(obj, scene):
 def _bind(empty, obj, vertex, rest, topo):
     lm = empty.plastic_landmark
     lm.target, lm.vertex, lm.rest, lm.topology = obj, int(vertex), rest, topo
+    lm.face = -1
+
+
+def _bind_point(empty, obj, face, corners, bary, rest, topo):
+    """Bind ``empty`` to the point ``bary`` (3,) of loop triangle ``face`` (vertices ``corners``)."""
+    lm = empty.plastic_landmark
+    lm.target, lm.vertex, lm.face, lm.corners = obj, -1, int(face), [int(c) for c in corners]
+    lm.barycentric, lm.rest, lm.topology = bary, rest, topo
+
+
+def barycentric(p, a, b, c):
+    """Weights (3,) >= 0 summing to 1 with w0 a + w1 b + w2 c = p, for p on triangle abc (each
+    (3,)); the rounding of a closest-point query that lands a hair outside is clipped."""
+    e1, e2, d = b - a, c - a, p - a
+    g = np.array([[e1 @ e1, e1 @ e2], [e1 @ e2, e2 @ e2]])
+    u, v = np.linalg.solve(g, [d @ e1, d @ e2])
+    w = np.clip([1.0 - u - v, u, v], 0.0, None)
+    return w / w.sum()
+
+
+def _closest_point(verts, tris, candidates, point):
+    """(triangle, barycentric (3,), closest point (3,)) over the loop triangles ``candidates``."""
+    from mathutils.geometry import closest_point_on_tri
+
+    best = None
+    for t in candidates:
+        a, b, c = (Vector(verts[i]) for i in tris[t])
+        q = np.array(closest_point_on_tri(Vector(point), a, b, c))
+        d = np.linalg.norm(q - point)
+        if best is None or d < best[0]:
+            best = (d, int(t), q)
+    _, t, q = best
+    return t, barycentric(q, *verts[tris[t]]), q
+
+
+def _nearest_on_surface(verts, tris, point):
+    """(triangle, barycentric (3,), point (3,)) of the surface point nearest ``point``: a BVH
+    over the loop triangles, the triangles the solver works on."""
+    from mathutils.bvhtree import BVHTree
+
+    tree = BVHTree.FromPolygons([tuple(v) for v in verts], tris.tolist(), all_triangles=True)
+    q, _, t, _ = tree.find_nearest(Vector(point))
+    return t, barycentric(np.array(q), *verts[tris[t]]), np.array(q)
+
+
+def _new_landmark(obj, coll, location):
+    """An unbound landmark Empty at ``location`` (world), linked into ``coll``."""
+    empty = bpy.data.objects.new(f"{obj.name} Landmark", None)
+    empty.empty_display_type = 'SPHERE'
+    empty.empty_display_size = max(0.015 * obj.dimensions.length, 1e-4)
+    empty.location = location
+    coll.objects.link(empty)
+    return empty
+
+
+def _shown_coords(obj, depsgraph):
+    """Vertex positions (n, 3) as the viewport shows them (shape keys, deforming modifiers), or
+    the Basis when modifiers change the vertex count."""
+    evaluated = obj.evaluated_get(depsgraph)
+    mesh = evaluated.to_mesh()
+    try:
+        if len(mesh.vertices) == len(obj.data.vertices):
+            return data.vertex_coords(mesh)
+    finally:
+        evaluated.to_mesh_clear()
+    return data.base_coords(obj.data)
 
 
 def _bind_nearest(obj, empties, points, coll=None):
@@ -47,7 +113,8 @@ def _empty(name):
 
 
 class PLASTIC_DEFORM_OT_add_landmarks(bpy.types.Operator):
-    """Add one landmark Empty per selected vertex; move the Empties, then Solve"""
+    """Add one landmark Empty per selected vertex (in face select mode: at each selected face's
+    centre); move the Empties, then Solve"""
 
     bl_idname = "plastic_deform.add_landmarks"
     bl_label = "Add Landmarks"
@@ -63,6 +130,8 @@ class PLASTIC_DEFORM_OT_add_landmarks(bpy.types.Operator):
         obj = context.edit_object
         mesh = obj.data
         bm = bmesh.from_edit_mesh(mesh)
+        if tuple(context.tool_settings.mesh_select_mode) == (False, False, True):
+            return self._add_at_faces(context, obj, bm)
         keys = mesh.shape_keys
         # Edit Mode shows the active key; the binding's rest position is always the Basis.
         layer = (bm.verts.layers.shape.get(keys.reference_key.name)
@@ -77,23 +146,82 @@ class PLASTIC_DEFORM_OT_add_landmarks(bpy.types.Operator):
         bound = {e.plastic_landmark.vertex for e in data.landmark_empties(obj)
                  if e.plastic_landmark.topology == topo}
         coll = _landmark_collection(obj, context.scene)
-        size = max(0.015 * obj.dimensions.length, 1e-4)
         mw = obj.matrix_world
         added = 0
         for index, shown, rest in picked:
             if index in bound:
                 continue
-            empty = bpy.data.objects.new(f"{obj.name} Landmark", None)
-            empty.empty_display_type = 'SPHERE'
-            empty.empty_display_size = size
-            empty.location = mw @ shown
+            empty = _new_landmark(obj, coll, mw @ shown)
             _bind(empty, obj, index, rest, topo)
             empty.plastic_landmark.anchor = self.anchor
-            coll.objects.link(empty)
             added += 1
         skipped = len(picked) - added
         self.report({'INFO'}, f"Added {added} landmarks to '{obj.name}'"
                     + (f" ({skipped} vertices already had one)." if skipped else "."))
+        return {'FINISHED'}
+
+    def _add_at_faces(self, context, obj, bm):
+        """One Empty at the centre (vertex mean, Basis) of each selected face, bound to the
+        nearest point of that face's loop triangles (an n-gon's centre may lie on any of them,
+        or off a bent one)."""
+        shown = np.array([v.co for v in bm.verts], np.float64)  # Edit Mode shows the active key
+        picked = [f.index for f in bm.faces if f.select]
+        if not picked:
+            self.report({'ERROR'}, "Select the faces to pull first (Edit Mode, face select).")
+            return {'CANCELLED'}
+        obj.update_from_editmode()
+        mesh = obj.data
+        verts, (tris, polys), topo = data.base_coords(mesh), data.triangles(mesh), data.topology(mesh)
+        bound = {e.plastic_landmark.face for e in data.landmark_empties(obj)
+                 if e.plastic_landmark.topology == topo and e.plastic_landmark.face >= 0}
+        coll = _landmark_collection(obj, context.scene)
+        mw = obj.matrix_world
+        added = 0
+        for p in picked:
+            centre = verts[list(mesh.polygons[p].vertices)].mean(axis=0)
+            t, bary, rest = _closest_point(verts, tris, np.flatnonzero(polys == p), centre)
+            if t in bound:
+                continue
+            empty = _new_landmark(obj, coll, mw @ Vector(bary @ shown[tris[t]]))
+            _bind_point(empty, obj, t, tris[t], bary, rest, topo)
+            empty.plastic_landmark.anchor = self.anchor
+            added += 1
+        skipped = len(picked) - added
+        self.report({'INFO'}, f"Added {added} landmarks to '{obj.name}'"
+                    + (f" ({skipped} faces already had one)." if skipped else "."))
+        return {'FINISHED'}
+
+
+class PLASTIC_DEFORM_OT_add_landmark_at_cursor(bpy.types.Operator):
+    """Add a landmark Empty on the surface point of the mesh nearest the 3D cursor"""
+
+    bl_idname = "plastic_deform.add_landmark_at_cursor"
+    bl_label = "Add Landmark at Cursor"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    anchor: BoolProperty(name="Anchor", description="Add it as an anchor, held while solving")
+
+    @classmethod
+    def poll(cls, context):
+        return context.mode == 'OBJECT' and data.mesh_for(context) is not None
+
+    def execute(self, context):
+        obj = data.mesh_for(context)
+        mesh = obj.data
+        tris, _ = data.triangles(mesh)
+        if not len(tris):
+            self.report({'ERROR'}, f"'{obj.name}' has no faces to put a landmark on.")
+            return {'CANCELLED'}
+        # Found on the surface as shown (a solved key, an armature), bound at rest on the Basis.
+        shown = _shown_coords(obj, context.evaluated_depsgraph_get())
+        cursor = data.to_object(obj, np.array([context.scene.cursor.location]))[0]
+        t, bary, point = _nearest_on_surface(shown, tris, cursor)
+        coll = _landmark_collection(obj, context.scene)
+        empty = _new_landmark(obj, coll, obj.matrix_world @ Vector(point))
+        _bind_point(empty, obj, t, tris[t], bary, bary @ data.base_coords(mesh)[tris[t]],
+                    data.topology(mesh))
+        empty.plastic_landmark.anchor = self.anchor
+        self.report({'INFO'}, f"Added a landmark on face {t} of '{obj.name}'.")
         return {'FINISHED'}
 
 
@@ -122,7 +250,8 @@ class PLASTIC_DEFORM_OT_bind_landmarks(bpy.types.Operator):
 
 
 class PLASTIC_DEFORM_OT_rebind_landmarks(bpy.types.Operator):
-    """After editing the mesh, bind every landmark to the vertex nearest its old rest position"""
+    """After editing the mesh, bind every landmark to the vertex (or, bound to a face, the
+    surface point) nearest its old rest position"""
 
     bl_idname = "plastic_deform.rebind_landmarks"
     bl_label = "Rebind Landmarks"
@@ -139,7 +268,16 @@ class PLASTIC_DEFORM_OT_rebind_landmarks(bpy.types.Operator):
         if not empties:
             self.report({'ERROR'}, f"'{obj.name}' has no landmarks.")
             return {'CANCELLED'}
-        _bind_nearest(obj, empties, [e.plastic_landmark.rest for e in empties])
+        on_faces = [e for e in empties if e.plastic_landmark.face >= 0]
+        on_vertices = [e for e in empties if e.plastic_landmark.face < 0]
+        if on_vertices:
+            _bind_nearest(obj, on_vertices, [e.plastic_landmark.rest for e in on_vertices])
+        if on_faces:
+            verts, (tris, _), topo = (data.base_coords(obj.data), data.triangles(obj.data),
+                                      data.topology(obj.data))
+            for e in on_faces:
+                t, bary, rest = _nearest_on_surface(verts, tris, np.array(e.plastic_landmark.rest))
+                _bind_point(e, obj, t, tris[t], bary, rest, topo)
         self.report({'INFO'}, f"Rebound {len(empties)} landmarks of '{obj.name}'.")
         return {'FINISHED'}
 
@@ -163,7 +301,8 @@ class PLASTIC_DEFORM_OT_remove_landmark(bpy.types.Operator):
 
 
 class PLASTIC_DEFORM_OT_reset_landmarks(bpy.types.Operator):
-    """Move landmark Empties back onto their vertex's rest position (all of them without a name)"""
+    """Move landmark Empties back onto their vertex's or surface point's rest position (all of
+    them without a name)"""
 
     bl_idname = "plastic_deform.reset_landmarks"
     bl_label = "Reset Landmarks"
@@ -246,7 +385,8 @@ class PLASTIC_DEFORM_OT_cancel(bpy.types.Operator):
         return {'FINISHED'}
 
 
-CLASSES = (PLASTIC_DEFORM_OT_add_landmarks, PLASTIC_DEFORM_OT_bind_landmarks, PLASTIC_DEFORM_OT_rebind_landmarks,
+CLASSES = (PLASTIC_DEFORM_OT_add_landmarks, PLASTIC_DEFORM_OT_add_landmark_at_cursor,
+           PLASTIC_DEFORM_OT_bind_landmarks, PLASTIC_DEFORM_OT_rebind_landmarks,
            PLASTIC_DEFORM_OT_remove_landmark, PLASTIC_DEFORM_OT_reset_landmarks, PLASTIC_DEFORM_OT_solve,
            PLASTIC_DEFORM_OT_cancel)
 

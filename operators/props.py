@@ -8,7 +8,7 @@ import math
 
 import bpy
 from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty,
-                       IntProperty, PointerProperty, StringProperty)
+                       IntProperty, IntVectorProperty, PointerProperty, StringProperty)
 
 from ..solver import Settings
 from ..solver.api import MODE_DEFAULTS
@@ -52,15 +52,27 @@ def _select_active(self, context):
 
 
 class Landmark(bpy.types.PropertyGroup):
-    """Binds an Empty to one vertex of a mesh object: the solver pulls that vertex to the Empty."""
+    """Binds an Empty to one vertex of a mesh object, or to a point on one of its faces
+    (``face`` >= 0: loop triangle ``face`` with vertices ``corners``, at ``Σ barycentric[i] ·
+    corners[i]``): the solver pulls that vertex or point to the Empty."""
 
     target: PointerProperty(
         type=bpy.types.Object, poll=_is_mesh, name="Mesh",
         description="Mesh object whose vertex this Empty pulls")
-    vertex: IntProperty(name="Vertex", default=-1, min=-1, description="Index of the bound vertex")
+    vertex: IntProperty(name="Vertex", default=-1, min=-1,
+                        description="Index of the bound vertex (-1: bound to a face)")
+    face: IntProperty(name="Face", default=-1, min=-1,
+                      description="Index of the bound loop triangle (-1: bound to a vertex)")
+    corners: IntVectorProperty(
+        name="Corners", size=3, default=(-1, -1, -1),
+        description="Vertices of the bound loop triangle when it was bound: the triangle index is "
+        "only meaningful while they match")
+    barycentric: FloatVectorProperty(
+        name="Barycentric", size=3, precision=6,
+        description="Weights of the bound point in its triangle's corners (>= 0, summing to 1)")
     rest: FloatVectorProperty(
         name="Rest Position", size=3, subtype='TRANSLATION',
-        description="Position of the bound vertex in the mesh's own space when it was bound")
+        description="Position of the bound vertex or point in the mesh's own space when it was bound")
     topology: StringProperty(
         name="Topology", description="Fingerprint of the mesh topology when bound: "
         "vertex indices are only meaningful while it matches")

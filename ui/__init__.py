@@ -15,7 +15,7 @@ class PLASTIC_DEFORM_UL_landmarks(bpy.types.UIList):
         lm = item.plastic_landmark
         row = layout.row(align=True)
         row.label(text=item.name, icon='PINNED' if lm.anchor else 'EMPTY_DATA')
-        row.label(text=f"v{lm.vertex}")
+        row.label(text=f"f{lm.face}" if lm.face >= 0 else f"v{lm.vertex}")
         row.prop(lm, "anchor", text="", icon='LOCKED' if lm.anchor else 'UNLOCKED', emboss=False)
         sub = row.row(align=True)
         sub.active = not lm.anchor
@@ -58,6 +58,7 @@ class PLASTIC_DEFORM_PT_main(_Panel, bpy.types.Panel):
         row = layout.row(align=True)
         row.operator("plastic_deform.add_landmarks", icon='EMPTY_DATA')
         row.operator("plastic_deform.add_landmarks", text="Add Anchors", icon='PINNED').anchor = True
+        layout.operator("plastic_deform.add_landmark_at_cursor", icon='PIVOT_CURSOR')
         layout.template_list("PLASTIC_DEFORM_UL_landmarks", "", bpy.data, "objects", s, "active_index", rows=4)
         row = layout.row(align=True)
         row.operator("plastic_deform.reset_landmarks", text="Reset All", icon='LOOP_BACK').name = ""

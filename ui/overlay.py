@@ -1,8 +1,9 @@
 """Viewport overlay: where an edit with a Falloff may change the shape.
 
-Like Proportional Editing's circle: around each pulled landmark's rest vertex of the panel's mesh,
-three great circles of the falloff radius (the solver's rule: straight-line distance, a fraction
-of the Basis bounding-box diagonal, measured in the object's space). Drawing only.
+Like Proportional Editing's circle: around each pulled landmark's rest vertex (or surface point)
+of the panel's mesh, three great circles of the falloff radius (the solver's rule: straight-line
+distance, a fraction of the Basis bounding-box diagonal, measured in the object's space). Drawing
+only.
 """
 
 import bpy
@@ -34,12 +35,12 @@ def falloff_lines(obj):
     if falloff <= 0.0 or obj.data.is_editmode:
         return None
     verts = data.base_coords(obj.data)
-    empties = [e for e in data.landmark_empties(obj)
-               if not e.plastic_landmark.anchor and 0 <= e.plastic_landmark.vertex < len(verts)]
+    empties = [e for e in data.landmark_empties(obj) if not e.plastic_landmark.anchor]
+    rest, valid = data.rest_points(verts, data.triangles(obj.data)[0], empties)
+    empties, rest = [e for e, ok in zip(empties, valid) if ok], rest[valid]
     m = data.matrix(obj)
     if not empties or abs(np.linalg.det(m[:3, :3])) < 1e-12:
         return None
-    rest = verts[[e.plastic_landmark.vertex for e in empties]]
     targets = data.to_object(obj, np.array([e.matrix_world.translation for e in empties]))
     diag = float(np.linalg.norm(np.ptp(verts, axis=0))) or 1.0
     pulled = pulled_landmarks(rest / diag, targets / diag)

@@ -264,7 +264,7 @@ def test_deleted_and_unbound_empties_are_ignored():
     e1, e2, e3 = u.add_landmarks(obj, [0, 1, 2])
     bpy.data.objects.remove(e1)
     e2.plastic_landmark.target = None
-    assert data.gather(obj).landmarks.tolist() == [2]
+    assert data.gather(obj).landmarks == [2]
     bpy.data.objects.remove(e3)
     with pytest.raises(RuntimeError, match="no landmarks"):
         _solve(obj)
