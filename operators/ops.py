@@ -112,15 +112,20 @@ def _empty(name):
     return obj if obj is not None and obj.type == 'EMPTY' else None
 
 
-class PLASTIC_DEFORM_OT_add_landmarks(bpy.types.Operator):
+class _AddsLandmarks:
+    """What the operators that add landmark Empties share: undo, and the anchor option."""
+
+    bl_options = {'REGISTER', 'UNDO'}
+
+    anchor: BoolProperty(name="Anchor", description="Add them as anchors, held fixed while solving")
+
+
+class PLASTIC_DEFORM_OT_add_landmarks(_AddsLandmarks, bpy.types.Operator):
     """Add one landmark Empty per selected vertex (in face select mode: at each selected face's
     centre); move the Empties, then Solve"""
 
     bl_idname = "plastic_deform.add_landmarks"
     bl_label = "Add Landmarks"
-    bl_options = {'REGISTER', 'UNDO'}
-
-    anchor: BoolProperty(name="Anchor", description="Add them as anchors, held fixed while solving")
 
     @classmethod
     def poll(cls, context):
@@ -128,78 +133,71 @@ class PLASTIC_DEFORM_OT_add_landmarks(bpy.types.Operator):
 
     def execute(self, context):
         obj = context.edit_object
-        mesh = obj.data
-        bm = bmesh.from_edit_mesh(mesh)
-        if tuple(context.tool_settings.mesh_select_mode) == (False, False, True):
-            return self._add_at_faces(context, obj, bm)
-        keys = mesh.shape_keys
-        # Edit Mode shows the active key; the binding's rest position is always the Basis.
-        layer = (bm.verts.layers.shape.get(keys.reference_key.name)
-                 if keys and obj.active_shape_key_index != 0 else None)
-        picked = [(v.index, v.co.copy(), (v[layer] if layer else v.co).copy())
-                  for v in bm.verts if v.select]
+        faces = tuple(context.tool_settings.mesh_select_mode) == (False, False, True)
+        picked = (_picked_faces if faces else _picked_vertices)(obj)
+        what = "faces" if faces else "vertices"
         if not picked:
-            self.report({'ERROR'}, "Select the vertices to pull first (Edit Mode, vertex select).")
+            self.report({'ERROR'}, f"Select the {what} to pull first (Edit Mode, "
+                        f"{'face' if faces else 'vertex'} select).")
             return {'CANCELLED'}
-        obj.update_from_editmode()
-        topo = data.topology(mesh)
-        bound = {e.plastic_landmark.vertex for e in data.landmark_empties(obj)
-                 if e.plastic_landmark.topology == topo}
+        topo = data.topology(obj.data)
+        bound = {lm.face if faces else lm.vertex
+                 for lm in (e.plastic_landmark for e in data.landmark_empties(obj))
+                 if lm.topology == topo and (lm.face >= 0) == faces}
         coll = _landmark_collection(obj, context.scene)
         mw = obj.matrix_world
         added = 0
-        for index, shown, rest in picked:
-            if index in bound:
+        for key, shown, bind, args in picked:
+            if key in bound:
                 continue
-            empty = _new_landmark(obj, coll, mw @ shown)
-            _bind(empty, obj, index, rest, topo)
+            empty = _new_landmark(obj, coll, mw @ Vector(shown))
+            bind(empty, obj, *args, topo)
             empty.plastic_landmark.anchor = self.anchor
             added += 1
         skipped = len(picked) - added
         self.report({'INFO'}, f"Added {added} landmarks to '{obj.name}'"
-                    + (f" ({skipped} vertices already had one)." if skipped else "."))
-        return {'FINISHED'}
-
-    def _add_at_faces(self, context, obj, bm):
-        """One Empty at the centre (vertex mean, Basis) of each selected face, bound to the
-        nearest point of that face's loop triangles (an n-gon's centre may lie on any of them,
-        or off a bent one)."""
-        shown = np.array([v.co for v in bm.verts], np.float64)  # Edit Mode shows the active key
-        picked = [f.index for f in bm.faces if f.select]
-        if not picked:
-            self.report({'ERROR'}, "Select the faces to pull first (Edit Mode, face select).")
-            return {'CANCELLED'}
-        obj.update_from_editmode()
-        mesh = obj.data
-        verts, (tris, polys), topo = data.base_coords(mesh), data.triangles(mesh), data.topology(mesh)
-        bound = {e.plastic_landmark.face for e in data.landmark_empties(obj)
-                 if e.plastic_landmark.topology == topo and e.plastic_landmark.face >= 0}
-        coll = _landmark_collection(obj, context.scene)
-        mw = obj.matrix_world
-        added = 0
-        for p in picked:
-            centre = verts[list(mesh.polygons[p].vertices)].mean(axis=0)
-            t, bary, rest = _closest_point(verts, tris, np.flatnonzero(polys == p), centre)
-            if t in bound:
-                continue
-            empty = _new_landmark(obj, coll, mw @ Vector(bary @ shown[tris[t]]))
-            _bind_point(empty, obj, t, tris[t], bary, rest, topo)
-            empty.plastic_landmark.anchor = self.anchor
-            added += 1
-        skipped = len(picked) - added
-        self.report({'INFO'}, f"Added {added} landmarks to '{obj.name}'"
-                    + (f" ({skipped} faces already had one)." if skipped else "."))
+                    + (f" ({skipped} {what} already had one)." if skipped else "."))
         return {'FINISHED'}
 
 
-class PLASTIC_DEFORM_OT_add_landmark_at_cursor(bpy.types.Operator):
+def _picked_vertices(obj):
+    """``(vertex, shown position, _bind, its arguments)`` per selected vertex of ``obj`` in
+    Edit Mode; the mesh data is updated from Edit Mode."""
+    mesh = obj.data
+    bm = bmesh.from_edit_mesh(mesh)
+    keys = mesh.shape_keys
+    # Edit Mode shows the active key; the binding's rest position is always the Basis.
+    layer = (bm.verts.layers.shape.get(keys.reference_key.name)
+             if keys and obj.active_shape_key_index != 0 else None)
+    picked = [(v.index, v.co.copy(), _bind, (v.index, (v[layer] if layer else v.co).copy()))
+              for v in bm.verts if v.select]
+    obj.update_from_editmode()
+    return picked
+
+
+def _picked_faces(obj):
+    """``(triangle, shown position, _bind_point, its arguments)`` per selected face of ``obj``
+    in Edit Mode: its centre (vertex mean, Basis) on the nearest of its loop triangles (an
+    n-gon's centre may lie on any of them, or off a bent one)."""
+    bm = bmesh.from_edit_mesh(obj.data)
+    shown = np.array([v.co for v in bm.verts], np.float64)  # Edit Mode shows the active key
+    selected = [f.index for f in bm.faces if f.select]
+    obj.update_from_editmode()
+    mesh = obj.data
+    verts, (tris, polys) = data.base_coords(mesh), data.triangles(mesh)
+    picked = []
+    for p in selected:
+        centre = verts[list(mesh.polygons[p].vertices)].mean(axis=0)
+        t, bary, rest = _closest_point(verts, tris, np.flatnonzero(polys == p), centre)
+        picked.append((t, bary @ shown[tris[t]], _bind_point, (t, tris[t], bary, rest)))
+    return picked
+
+
+class PLASTIC_DEFORM_OT_add_landmark_at_cursor(_AddsLandmarks, bpy.types.Operator):
     """Add a landmark Empty on the surface point of the mesh nearest the 3D cursor"""
 
     bl_idname = "plastic_deform.add_landmark_at_cursor"
     bl_label = "Add Landmark at Cursor"
-    bl_options = {'REGISTER', 'UNDO'}
-
-    anchor: BoolProperty(name="Anchor", description="Add it as an anchor, held while solving")
 
     @classmethod
     def poll(cls, context):

@@ -96,6 +96,13 @@ def test_add_landmarks_on_a_face_selection_binds_each_face_centre():
             assert min(lm.barycentric) >= 0 and sum(lm.barycentric) == pytest.approx(1, abs=1e-6)
             np.testing.assert_allclose(e.matrix_world.translation, _world(target, centre), atol=1e-5)
     assert len(disc.data.loop_triangles) == 10
+    # nothing selected: a clear error, nothing added
+    bpy.ops.object.mode_set(mode='EDIT')
+    bpy.ops.mesh.select_all(action='DESELECT')
+    with pytest.raises(RuntimeError, match="Select the faces"):
+        bpy.ops.plastic_deform.add_landmarks()
+    bpy.ops.object.mode_set(mode='OBJECT')
+    assert len(data.landmark_empties(disc)) == 1
 
 
 def test_solve_with_a_surface_landmark_writes_the_key_and_reaches_it():

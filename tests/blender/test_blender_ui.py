@@ -105,6 +105,11 @@ def test_landmark_list_rows_and_filter():
     assert "v4" in _texts(log)
     ops = {a[0]: kw for n, a, kw in log if n == "operator"}
     assert set(ops) == {"plastic_deform.reset_landmarks", "plastic_deform.remove_landmark"}
+    # a landmark bound to a face shows its (loop triangle) face
+    e.plastic_landmark.face = 12
+    log.clear()
+    UL.draw_item(fake, bpy.context, Layout(log), bpy.data, e, 0, None, "", 0)
+    assert "f12" in _texts(log) and "v4" not in _texts(log)
 
 
 def test_falloff_overlay_rings_the_pulled_landmarks():
