@@ -1,4 +1,4 @@
-"""Mesh input, topology and validation (numpy only, vectorized).
+"""Mesh input, topology and validation (numpy, vectorized; the landmark matrix is scipy.sparse).
 
 - :func:`read_mesh` / :func:`write_obj` / :func:`write_off`: OBJ and OFF files, vertex order kept.
 - :func:`triangulate`: fan triangulation of polygons (quads, n-gons), order preserving.
@@ -16,6 +16,7 @@ import os
 import re
 
 import numpy as np
+import scipy.sparse as sp
 
 from .errors import (DegenerateError, LandmarkError, MeshError, NonManifoldError, OrientationError,
                      list_some)
@@ -555,7 +556,7 @@ def _landmark_entries(landmarks):
     :func:`_int_indices`.
     """
     entries = landmarks if isinstance(landmarks, (list, tuple)) else None
-    if entries is None or not any(_is_surface_point(e) for e in entries) and _is_rectangular(entries):
+    if entries is None or (not any(_is_surface_point(e) for e in entries) and _is_rectangular(entries)):
         vertex = _int_indices(landmarks, "landmarks")
         k = vertex.size
         return vertex, np.zeros(k, np.int64), np.zeros((k, 3)), np.ones(k, bool)
@@ -760,8 +761,6 @@ def _landmark_matrix(n, vertex, face, bary, on_vertex, triangles):
         total = np.where(on_vertex, 1.0, bary.sum(axis=1))[:, None]
         weights = np.where(on_vertex[:, None], [1.0, 0.0, 0.0], bary / total)
         cols, vals = corners.ravel(), weights.ravel()
-    import scipy.sparse as sp
-
     W = sp.csr_matrix((vals, (rows, cols)), shape=(k, n))
     W.eliminate_zeros()
     return W

@@ -52,7 +52,7 @@ def test_surface_landmarks_alone_place_a_free_part_by_its_rigid_motion():
     R, t = rodrigues(np.array([0.4, -1.1, 0.7])), np.array([0.3, -2.0, 1.5])
     points = [(0, (0.2, 0.3, 0.5)), (33, (0.6, 0.2, 0.2)), (71, (0.1, 0.1, 0.8)),
               (120, (1 / 3, 1 / 3, 1 / 3)), (200, (0.5, 0.5, 0.0))]
-    rest = np.array([w @ X[F[f]] for f, w in (p for p in points)])
+    rest = np.array([np.array(w) @ X[F[f]] for f, w in points])
     r = solve(X, F, points, rest @ R.T + t)
     assert r.converged
     assert np.abs(r.vertices - (X @ R.T + t)).max() < 1e-9
