@@ -128,23 +128,36 @@ def mirror_map(X, faces, axis):
     return Mirror(a, plane, partner, sigma, stretch, -R)
 
 
-def mirrored_landmarks(mirror, landmarks, targets, weights, diag):
-    """Landmarks closed under the mirror: each landmark's partner π(ℓ) with target R d_ℓ is added
-    where missing; a landmark on the plane (its own partner) gets its target projected onto the
-    plane, where a symmetric result keeps it. A partner given with a target that is not the
-    mirror image (within :data:`TOLERANCE` of ``diag``) raises LandmarkError. Returns
-    (landmarks, targets, weights)."""
-    index = {int(v): i for i, v in enumerate(landmarks)}
+def mirrored_landmarks(mirror, W, targets, weights, diag):
+    """Landmarks closed under the mirror. ``W`` (k, n) csr holds the landmark points (rows of
+    vertex weights: a vertex or a barycentric surface point); a point's mirror image is its row
+    with the columns permuted by π. Each landmark without its mirror image among the others gets
+    it, with the reflected target; a landmark that is its own image (on the plane) has its
+    target projected onto the plane, where a symmetric result keeps it. An image given with a
+    target that is not the reflection (within :data:`TOLERANCE` of ``diag``) raises
+    LandmarkError. Returns (W, targets, weights)."""
+    import scipy.sparse as sp
+
+    W = sp.csr_matrix(W)
+    images = W[:, mirror.vertices].tocsr()        # row i's point, reflected: columns j <- π(j)
+
+    def key(M, i):
+        row = M.getrow(i)
+        order = np.argsort(row.indices)
+        return tuple(zip(row.indices[order].tolist(), np.round(row.data[order], 12).tolist()))
+
+    index = {key(W, i): i for i in range(W.shape[0])}
+    mate = np.array([index.get(key(images, i), -1) for i in range(W.shape[0])])
+    k = W.shape[0]
     targets = np.array(targets, dtype=float, copy=True)
-    on_plane = mirror.vertices[landmarks] == landmarks
+    on_plane = mate == np.arange(k)
     targets[on_plane, mirror.axis] = mirror.plane
-    mirrored_targets = mirror.reflect(targets)
-    bad = [i for i, v in enumerate(landmarks) if int(mirror.vertices[v]) in index and
-           np.linalg.norm(targets[index[int(mirror.vertices[v])]] - mirrored_targets[i]) > TOLERANCE * diag]
-    if bad:
-        raise LandmarkError(f"with symmetry, landmarks {list_some(np.asarray(landmarks)[bad])} and "
-                            "their mirror partners must have mirrored targets", landmarks=np.array(bad))
-    add = [i for i, v in enumerate(landmarks) if int(mirror.vertices[v]) not in index]
-    return (np.concatenate([landmarks, mirror.vertices[np.asarray(landmarks)[add]]]).astype(np.int64),
-            np.concatenate([targets, mirrored_targets[add]]),
+    reflected = mirror.reflect(targets)
+    paired = np.flatnonzero(mate >= 0)
+    bad = paired[np.linalg.norm(targets[mate[paired]] - reflected[paired], axis=1) > TOLERANCE * diag]
+    if bad.size:
+        raise LandmarkError(f"with symmetry, landmarks {list_some(bad)} and their mirror partners "
+                            "must have mirrored targets", landmarks=bad)
+    add = np.flatnonzero(mate < 0)
+    return (sp.vstack([W, images[add]]).tocsr(), np.concatenate([targets, reflected[add]]),
             np.concatenate([weights, np.asarray(weights)[add]]))

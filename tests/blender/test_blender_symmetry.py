@@ -90,3 +90,35 @@ def test_asymmetric_mesh_gets_a_clear_message():
     with pytest.raises(RuntimeError, match=r"not mirror-symmetric about x: 2 vertices .*selected"):
         bpy.ops.plastic_deform.solve('EXEC_DEFAULT')
     assert obj.data.shape_keys is None and data.STATE not in obj.data
+
+
+def test_face_landmark_in_a_symmetric_solve():
+    """A landmark on a quad of one side: the solve splits the quads mirror-consistently, finds the
+    bound point on its new triangles and mirrors it; the result is symmetric and the point moved."""
+    import bmesh
+
+    obj, verts, _v = _sheet()
+    tris, polys = data.triangles(obj.data)
+    centres = np.array([verts[list(p.vertices)].mean(axis=0) for p in obj.data.polygons])
+    quad = int(np.argmin(np.linalg.norm(centres[:, :2] - [0.45, 0.25], axis=1)))
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.object.mode_set(mode='EDIT')
+    bpy.context.tool_settings.mesh_select_mode = (False, False, True)
+    bm = bmesh.from_edit_mesh(obj.data)
+    for f in bm.faces:
+        f.select_set(f.index == quad)
+    bmesh.update_edit_mesh(obj.data)
+    assert bpy.ops.plastic_deform.add_landmarks() == {'FINISHED'}
+    bpy.ops.object.mode_set(mode='OBJECT')
+    (e,) = [e for e in data.landmark_empties(obj) if e.plastic_landmark.face >= 0]
+    e.location.z += 0.3
+    bpy.context.view_layer.update()
+    assert bpy.ops.plastic_deform.solve('EXEC_DEFAULT') == {'FINISHED'}
+    key = data.key_coords(obj.data.shape_keys.key_blocks["Plastic Deform"])
+    partner = mirror_partners(verts, "x")
+    assert np.abs(key - key[partner] * [-1.0, 1.0, 1.0]).max() <= 1e-6 * np.linalg.norm(np.ptp(verts, axis=0))
+    lm = e.plastic_landmark
+    reached = np.array(lm.barycentric) @ key[list(lm.corners)]
+    assert abs(reached[2] - 0.3) < 0.02                                 # the bound point was pulled
+    mirrored = np.array(lm.barycentric) @ key[partner[list(lm.corners)]]
+    assert abs(mirrored[2] - 0.3) < 0.02                                 # ... and its mirror image

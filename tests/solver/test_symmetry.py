@@ -73,15 +73,25 @@ def test_asymmetric_mesh_is_refused():
 
 
 def test_landmarks_get_their_mirror_partners():
+    import scipy.sparse as sp
+
     X, F = icosphere(2)
     mirror = mirror_map(X, F, "x")
+    n = len(X)
     v = int(np.argmax(X[:, 0]))
-    lm, tg, w = mirrored_landmarks(mirror, np.array([v]), np.array([[1.5, 0.1, 0.2]]), np.array([2.0]), 2.0)
-    assert lm.tolist() == [v, int(mirror.vertices[v])]
-    np.testing.assert_allclose(tg[1], [-1.5, 0.1, 0.2])
-    assert w.tolist() == [2.0, 2.0]
+    t = int(np.argmax(X[F].mean(axis=1)[:, 0] + 0.5 * X[F].mean(axis=1)[:, 2]))   # a face off the plane
+    W = sp.csr_matrix((np.r_[1.0, 0.2, 0.3, 0.5], (np.r_[0, 1, 1, 1], np.r_[v, F[t]])), shape=(2, n))
+    targets = np.array([[1.5, 0.1, 0.2], [0.7, 0.2, 0.9]])
+    W2, tg, w = mirrored_landmarks(mirror, W, targets, np.array([2.0, 1.0]), 2.0)
+    assert W2.shape == (4, n) and w.tolist() == [2.0, 1.0, 2.0, 1.0]
+    np.testing.assert_allclose(W2 @ X, np.vstack([W @ X, mirror.reflect(W @ X)]), atol=1e-12)
+    np.testing.assert_allclose(tg[2:], mirror.reflect(targets))
+    again, _, _ = mirrored_landmarks(mirror, W2, tg, w, 2.0)            # closed: nothing added
+    assert again.shape == (4, n)
+    bad = tg.copy()
+    bad[2, 1] += 0.3
     with pytest.raises(LandmarkError, match="mirrored targets"):
-        mirrored_landmarks(mirror, lm, np.array([[1.5, 0.1, 0.2], [-1.5, 0.3, 0.2]]), w, 2.0)
+        mirrored_landmarks(mirror, W2, bad, w, 2.0)
 
 
 def _sphere_pull(axis="x"):
