@@ -125,6 +125,42 @@ def _mirror_partners(obj, made, axis, anchor, coll):
     return added, lonely
 
 
+def _mirror_face_partners(obj, made, axis, anchor, coll):
+    """The same for new face landmarks (``made``: loop triangle -> Empty at its polygon's
+    centre): the partner sits at the centre of the mirror polygon. Returns (number of Empties
+    added, polygons without a mirror polygon)."""
+    mesh = obj.data
+    rest = data.base_coords(mesh)
+    partner = mirror_partners(rest, axis)
+    tris, polys = data.triangles(mesh)
+    polygon_of = {frozenset(p.vertices): p.index for p in mesh.polygons}
+    topo = data.topology(mesh)
+    existing = {e.plastic_landmark.face: e for e in data.landmark_empties(obj)
+                if e.plastic_landmark.topology == topo and e.plastic_landmark.face >= 0}
+    bm = bmesh.from_edit_mesh(mesh)                  # Edit Mode shows the active key
+    shown = np.array([v.co for v in bm.verts], np.float64)
+    added, lonely = 0, []
+    for t, empty in list(made.items()):
+        corners = list(mesh.polygons[int(polys[t])].vertices)
+        mirror = polygon_of.get(frozenset(partner[corners].tolist())) if (partner[corners] >= 0).all() else None
+        if mirror is None:
+            lonely.append(int(polys[t]))
+            continue
+        if mirror == polys[t]:                       # straddles the plane: its own partner
+            continue
+        centre = rest[list(mesh.polygons[mirror].vertices)].mean(axis=0)
+        u, bary, point = _closest_point(rest, tris, np.flatnonzero(polys == mirror), centre)
+        mate = existing.get(u)
+        if mate is None:
+            mate = _new_landmark(obj, coll, obj.matrix_world @ Vector(bary @ shown[tris[u]]))
+            _bind_point(mate, obj, u, tris[u], bary, point, topo)
+            mate.plastic_landmark.anchor = anchor
+            existing[u] = mate
+            added += 1
+        empty.plastic_landmark.mirror, mate.plastic_landmark.mirror = mate, empty
+    return added, lonely
+
+
 def _bind_nearest(obj, empties, points, coll=None):
     """Bind each Empty to the Basis vertex of ``obj`` nearest its point (object space), and
     link it into ``coll`` unless it is there already."""
@@ -189,11 +225,12 @@ class PLASTIC_DEFORM_OT_add_landmarks(_AddsLandmarks, bpy.types.Operator):
         added, skipped = len(made), len(picked) - len(made)
         note = f" ({skipped} {what} already had one)" if skipped else ""
         axis, lonely = obj.plastic_deform.symmetry_axis(), []
-        if axis and not faces:
-            mates, lonely = _mirror_partners(obj, made, axis, self.anchor, coll)
+        if axis:
+            mates, lonely = (_mirror_face_partners if faces else _mirror_partners)(
+                obj, made, axis, self.anchor, coll)
             added += mates
             if lonely:
-                note += (f"; {len(lonely)} selected vertices have no mirror partner about "
+                note += (f"; {len(lonely)} selected {what} have no mirror partner about "
                          f"{axis.upper()} (the mesh is not symmetric there): {list_some(lonely)}")
         self.report({'WARNING'} if lonely else {'INFO'},
                     f"Added {added} landmarks to '{obj.name}'{note}.")

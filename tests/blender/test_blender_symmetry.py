@@ -93,8 +93,9 @@ def test_asymmetric_mesh_gets_a_clear_message():
 
 
 def test_face_landmark_in_a_symmetric_solve():
-    """A landmark on a quad of one side: the solve splits the quads mirror-consistently, finds the
-    bound point on its new triangles and mirrors it; the result is symmetric and the point moved."""
+    """A landmark on a quad of one side gets its partner on the mirror quad; the solve splits the
+    quads mirror-consistently and finds both bound points on their new triangles; the result is
+    symmetric and both points moved."""
     import bmesh
 
     obj, verts, _v = _sheet()
@@ -110,9 +111,15 @@ def test_face_landmark_in_a_symmetric_solve():
     bmesh.update_edit_mesh(obj.data)
     assert bpy.ops.plastic_deform.add_landmarks() == {'FINISHED'}
     bpy.ops.object.mode_set(mode='OBJECT')
-    (e,) = [e for e in data.landmark_empties(obj) if e.plastic_landmark.face >= 0]
+    e, mate = data.landmark_empties(obj)
+    assert e.plastic_landmark.mirror == mate and mate.plastic_landmark.mirror == e
+    if int(polys[e.plastic_landmark.face]) != quad:
+        e, mate = mate, e
+    np.testing.assert_allclose(np.array(mate.matrix_world.translation),
+                               np.array(e.matrix_world.translation) * [-1.0, 1.0, 1.0], atol=1e-6)
     e.location.z += 0.3
-    bpy.context.view_layer.update()
+    bpy.context.view_layer.update()                     # the partner follows
+    assert abs(mate.location.z - 0.3) < 1e-6
     assert bpy.ops.plastic_deform.solve('EXEC_DEFAULT') == {'FINISHED'}
     key = data.key_coords(obj.data.shape_keys.key_blocks["Plastic Deform"])
     partner = mirror_partners(verts, "x")
