@@ -677,7 +677,8 @@ def _suzanne():
 
 def _suzanne_ears(name, symmetry):
     """Both of Suzanne's ear tips pulled up and out, mirror images of each other (the +x one as
-    in ``suzanne``), the back of the head held: the same edit with and without ``symmetry``."""
+    in ``suzanne``), the back of the head and the chin held: the same edit with and without
+    ``symmetry``."""
     V, F = _load_mesh_cached(str(REPO_MESHES / "suzanne.obj"))
     V, F = V.copy(), F.copy()
     p = suzanne_picks(V, F)
@@ -685,14 +686,17 @@ def _suzanne_ears(name, symmetry):
 
     partner = mirror_partners(V, "x")
     ears = np.array([p["ear"], partner[p["ear"]]])
+    on_plane = p["head"][partner[p["head"]] == p["head"]]
+    chin = int(on_plane[np.argmin(V[on_plane, 2])])
     pull = 0.8 * np.array([[1.0, 0.0, 1.0], [-1.0, 0.0, 1.0]]) / np.sqrt(2.0)
     return Case(
         name=name, vertices=V, triangles=F, landmarks=ears, targets=V[ears] + pull,
-        fixed=np.array([p["back"]]), settings={"symmetry": "x"} if symmetry else {},
+        fixed=np.array(sorted([p["back"], chin])), settings={"symmetry": "x"} if symmetry else {},
         ground_truth=None, paper_row=None,
         description=(f"symmetric edit: both ear tips of Suzanne ({ears[0]}, {ears[1]}) pulled 0.8 "
                      f"up and out, mirror images of each other; the back of the head {p['back']} "
-                     "held" + ("; solved with symmetry about x" if symmetry else "; no symmetry")),
+                     f"and the chin {chin} (both on the mirror plane) held"
+                     + ("; solved with symmetry about x" if symmetry else "; no symmetry")),
     )
 
 
