@@ -41,6 +41,21 @@ class Case:
     ground_truth: np.ndarray = None                # (n, 3) exact answer, or None
     paper_row: dict = None                         # Table 1 row of the paper, or None
     description: str = ""                          # how the case is set up (for reports)
+    points: list = None       # surface landmarks [(face, (w0, w1, w2))], one per target, or None
+    #                           (then ``landmarks`` holds each point's heaviest corner)
+
+    @property
+    def landmark_spec(self):
+        """What the metrics take: the vertex indices, or for surface landmarks the sparse (k, n)
+        matrix of their vertex weights."""
+        if self.points is None:
+            return self.landmarks
+        import scipy.sparse as sp
+
+        rows = np.repeat(np.arange(len(self.points)), 3)
+        cols = np.concatenate([self.triangles[f] for f, _ in self.points])
+        vals = np.concatenate([np.asarray(w, float) for _, w in self.points])
+        return sp.csr_matrix((vals, (rows, cols)), shape=(len(self.points), self.n_vertices))
 
     @property
     def n_vertices(self):
@@ -675,6 +690,21 @@ def _suzanne():
     )
 
 
+def _suzanne_face():
+    """``suzanne``'s pull on a surface point: the centre of a triangle at the ear tip instead of
+    the tip vertex (a face-point landmark)."""
+    case = _suzanne()
+    ear = int(case.landmarks[0])
+    face = int(np.flatnonzero((case.triangles == ear).any(axis=1))[0])
+    w = (1 / 3, 1 / 3, 1 / 3)
+    centre = case.vertices[case.triangles[face]].mean(axis=0)
+    case.name, case.points = "suzanne_face", [(face, w)]
+    case.targets = centre + (case.targets - case.vertices[[ear]])
+    case.description = case.description.replace(
+        f"the +x ear tip {ear}", f"the centre of face {face} at the +x ear tip")
+    return case
+
+
 def _suzanne_ears(name, symmetry):
     """Both of Suzanne's ear tips pulled up and out, mirror images of each other (the +x one as
     in ``suzanne``), the back of the head and the chin held: the same edit with and without
@@ -702,6 +732,7 @@ def _suzanne_ears(name, symmetry):
 
 _BUILDERS = {
     "suzanne": _suzanne,
+    "suzanne_face": _suzanne_face,
     "suzanne_ears": lambda: _suzanne_ears("suzanne_ears", False),
     "suzanne_ears_sym": lambda: _suzanne_ears("suzanne_ears_sym", True),
     "squarespike": _squarespike,

@@ -44,17 +44,26 @@ def is_closed(triangles):
     return bool(np.all(counts == 2))
 
 
+def landmark_points(vertices, landmarks):
+    """Positions (k, 3) of the landmarks on ``vertices`` (n, 3): ``landmarks`` is (k,) vertex
+    indices, or a sparse (k, n) matrix of vertex weights (surface points)."""
+    x = np.asarray(vertices, dtype=np.float64)
+    if hasattr(landmarks, "tocsr"):
+        return np.asarray(landmarks @ x)
+    return x[np.asarray(landmarks, dtype=np.int64).reshape(-1)]
+
+
 def landmark_error_diag100(vertices, landmarks, targets, rest_vertices):
     """Landmark error in units where the REST mesh's bounding-box diagonal is 100 (Table 1).
 
-    ``d_l = 100 * |x[landmarks[l]] - targets[l]| / diag(rest_vertices)``, l = 1..k.
-    Returns ``(max_l d_l, sqrt(mean_l d_l^2))`` as floats; (0.0, 0.0) for k = 0.
+    ``d_l = 100 * |p_l(x) - targets[l]| / diag(rest_vertices)``, l = 1..k, with ``p_l`` the
+    landmark's point (:func:`landmark_points`). Returns ``(max_l d_l, sqrt(mean_l d_l^2))`` as
+    floats; (0.0, 0.0) for k = 0.
     """
-    x = np.asarray(vertices, dtype=np.float64)
-    lm = np.asarray(landmarks, dtype=np.int64).reshape(-1)
-    if lm.size == 0:
+    points = landmark_points(vertices, landmarks)
+    if len(points) == 0:
         return 0.0, 0.0
-    d = np.linalg.norm(x[lm] - np.asarray(targets, dtype=np.float64).reshape(-1, 3), axis=1)
+    d = np.linalg.norm(points - np.asarray(targets, dtype=np.float64).reshape(-1, 3), axis=1)
     d *= 100.0 / bbox_diagonal(rest_vertices)
     return float(d.max()), float(np.sqrt(np.mean(d * d)))
 
@@ -392,9 +401,10 @@ def far_area_ratio(rest, deformed, triangles, landmarks, targets, fraction=1 / 3
     """Median area ratio (and face count) of the faces whose rest centroid is farther than
     ``fraction`` of the bounding-box diagonal from every moved landmark: 1 when a local edit
     kept the rest of the shape."""
-    moved = np.linalg.norm(targets - rest[landmarks], axis=1) > 1e-9 * bbox_diagonal(rest)
+    points = landmark_points(rest, landmarks)
+    moved = np.linalg.norm(targets - points, axis=1) > 1e-9 * bbox_diagonal(rest)
     centroids = rest[triangles].mean(axis=1)
-    d = np.min(np.linalg.norm(centroids[:, None] - rest[landmarks[moved]][None], axis=2), axis=1)
+    d = np.min(np.linalg.norm(centroids[:, None] - points[moved][None], axis=2), axis=1)
     far = d > fraction * bbox_diagonal(rest)
     ar = np.linalg.norm(triangle_normals(rest, triangles, False), axis=1)
     ad = np.linalg.norm(triangle_normals(deformed, triangles, False), axis=1)

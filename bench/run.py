@@ -187,7 +187,7 @@ def quality(case, x):
     from bench import metrics as M
 
     rest, T = case.vertices, case.triangles
-    lm_max, lm_rms = M.landmark_error_diag100(x, case.landmarks, case.targets, rest)
+    lm_max, lm_rms = M.landmark_error_diag100(x, case.landmark_spec, case.targets, rest)
     drift = (float(np.linalg.norm(x[case.fixed] - rest[case.fixed], axis=1).max() * 100
                    / M.bbox_diagonal(rest)) if len(case.fixed) else 0.0)
     dh = M.curvature_change(rest, x, T)
@@ -198,7 +198,7 @@ def quality(case, x):
         "self_intersections": M.self_intersections(x, T),
         "self_intersections_rest": M.self_intersections(rest, T),
         "area_ratio": M.area_ratio_stats(rest, x, T),
-        "far_area_ratio": M.far_area_ratio(rest, x, T, case.landmarks, case.targets),
+        "far_area_ratio": M.far_area_ratio(rest, x, T, case.landmark_spec, case.targets),
         "loose_part_drift_diag100": M.loose_part_drift(rest, x, T),
     }
     out = {"landmark_error_diag100": {"max": lm_max, "rms": lm_rms}, "fixed_drift_diag100": drift,
@@ -245,7 +245,7 @@ def run_case(name, backend="auto", overrides=None, progress_stream=None, save_ve
     settings = _make_settings(Settings, values)
     out["settings"] = settings
     rest = case.vertices
-    start_lm = M.landmark_error_diag100(rest, case.landmarks, case.targets, rest)
+    start_lm = M.landmark_error_diag100(rest, case.landmark_spec, case.targets, rest)
     out["initial_landmark_error_diag100"] = {"max": start_lm[0], "rms": start_lm[1]}
     to_d100 = 100.0 / M.bbox_diagonal(rest)
     baseline_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
@@ -259,7 +259,8 @@ def run_case(name, backend="auto", overrides=None, progress_stream=None, save_ve
         progress_stream.write(PROGRESS_TAG + json.dumps(_jsonable(it)) + "\n")
         progress_stream.flush()
 
-    result = solve(rest.copy(), case.triangles.copy(), case.landmarks.copy(), case.targets.copy(),
+    landmarks = case.points if case.points is not None else case.landmarks.copy()
+    result = solve(rest.copy(), case.triangles.copy(), landmarks, case.targets.copy(),
                    fixed=case.fixed.copy(), settings=settings, progress=progress)
     wall = time.perf_counter() - t0
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
@@ -370,6 +371,9 @@ def run_peer_method(name, method, save_vertices=None):
     from bench.cases import get_case
 
     case = get_case(name)
+    if case.points is not None:
+        return {"method": method, "status": "unavailable",
+                "error": "surface landmarks: the peers take vertex handles"}
     out = {"method": method, "status": "error", "run_id": os.environ.get("BENCH_RUN_ID"),
            "started": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
            "baseline_memory_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
@@ -661,7 +665,9 @@ def _run_peers(name, data, methods, skipped, args, bar):
             continue
         bar.show(f"{name}: {m}")
         peers[m] = run_peer_subprocess(name, m, args)
-        if peers[m].get("status") != "ok":
+        if peers[m].get("status") == "unavailable":
+            bar.show(f"{name}: {m} unavailable: {peers[m].get('error', '')}")
+        elif peers[m].get("status") != "ok":
             failed += 1
             bar.show(f"{name}: {m} {peers[m].get('status')} {peers[m].get('error', '')}".strip())
         else:

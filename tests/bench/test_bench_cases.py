@@ -250,3 +250,15 @@ def test_armadillo25k_setup():
     V = c.vertices
     assert np.all(V[c.fixed, 1] < V[:, 1].min() + 0.05 * np.ptp(V[:, 1]))
     assert np.allclose(c.targets - V[c.landmarks], [0, 0.2 * np.ptp(V[:, 1]), 0])
+
+
+def test_surface_landmark_case_measures_its_surface_point():
+    case = C.get_case("suzanne_face")
+    (face, w), = case.points
+    centre = case.vertices[case.triangles[face]].mean(axis=0)
+    np.testing.assert_allclose(case.landmark_spec @ case.vertices, [centre], atol=1e-12)
+    assert case.landmarks[0] in case.triangles[face]          # its heaviest corner, for reports
+    moved = case.vertices.copy()
+    moved[case.triangles[face]] += case.targets[0] - centre   # the face carried onto its target
+    assert M.landmark_error_diag100(moved, case.landmark_spec, case.targets, case.vertices)[0] < 1e-9
+    assert M.landmark_error_diag100(moved, case.landmarks, case.targets, case.vertices)[0] > 1.0
