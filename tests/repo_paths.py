@@ -24,16 +24,30 @@ _PYTHON_PLACES = tuple({os.path.abspath(a) for a in (sys.prefix, sys.base_prefix
                                                      *sysconfig.get_paths().values())})
 
 
+def _within(p, a):
+    return p == a or p.startswith(a + os.sep)
+
+
 def outside_repo(path, root, allowed=_PYTHON_PLACES):
     """True when ``path`` lies beside ``root`` (under ``root.parent`` but not under ``root``),
     other than in places every Python process reads (the interpreter, site-packages, the
-    temporary folder)."""
+    temporary folder). A place that holds the repository's own folder (a clone in the
+    temporary folder) allows nothing beside it; only a repository directly in such a place
+    has nothing to tell apart (see :func:`guarded`)."""
     p = os.path.abspath(os.fspath(path))
     root = os.path.abspath(os.fspath(root))
     parent = os.path.dirname(root)
-    if not p.startswith(parent + os.sep) or p == root or p.startswith(root + os.sep):
+    if not _within(p, parent) or _within(p, root):
         return False
-    return not any(p == a or p.startswith(a + os.sep) for a in allowed)
+    return not any(_within(p, a) for a in allowed if not _within(parent, a) or parent == a)
+
+
+def guarded(root, allowed=_PYTHON_PLACES):
+    """Whether :func:`outside_repo` can see reads beside ``root`` at all: not when the
+    repository sits directly in an allowed place (e.g. ``/tmp/<clone>``), where the tests' own
+    temporary files are beside it too."""
+    parent = os.path.dirname(os.path.abspath(os.fspath(root)))
+    return parent not in allowed
 
 
 #: Paths beside the repository opened since the last check (filled by :func:`audit`).

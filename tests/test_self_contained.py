@@ -3,7 +3,9 @@
 import os
 import sys
 
-from repo_paths import MESHES, REPO_ROOT, outside_repo
+import pytest
+
+from repo_paths import MESHES, REPO_ROOT, guarded, outside_repo
 
 sys.path.insert(0, str(REPO_ROOT))   # `import bench`
 
@@ -15,8 +17,14 @@ def test_outside_repo_rule(tmp_path):
     assert not outside_repo(root / "data" / "meshes" / "bunny.off", root, allowed=())
     assert not outside_repo(tmp_path.parent / "elsewhere", root, allowed=())  # not beside the clone
     assert not outside_repo(tmp_path / "python" / "os.py", root, allowed=(str(tmp_path / "python"),))
+    # a clone inside an allowed place (the temporary folder): its siblings are still beside it
+    assert outside_repo(tmp_path / "shared" / "x", root, allowed=(str(tmp_path.parent),))
+    assert not outside_repo(tmp_path.parent / "pytest-of-me" / "x", root, allowed=(str(tmp_path.parent),))
+    # a clone directly in an allowed place: nothing to tell apart
+    assert not guarded(root, allowed=(str(tmp_path),)) and guarded(root, allowed=())
 
 
+@pytest.mark.skipif(not guarded(REPO_ROOT), reason="the repository sits directly in the temporary folder")
 def test_guard_catches_a_read_beside_the_repo():
     import repo_paths
 
