@@ -37,7 +37,7 @@ def outside_repo(path, root, allowed=_PYTHON_PLACES):
     p = os.path.abspath(os.fspath(path))
     root = os.path.abspath(os.fspath(root))
     parent = os.path.dirname(root)
-    if not _within(p, parent) or _within(p, root):
+    if not p.startswith(parent + os.sep) or _within(p, root):   # listing the parent itself is fine
         return False
     return not any(_within(p, a) for a in allowed if not _within(parent, a) or parent == a)
 
