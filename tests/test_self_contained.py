@@ -12,13 +12,13 @@ sys.path.insert(0, str(REPO_ROOT))   # `import bench`
 
 def test_outside_repo_rule(tmp_path):
     root = tmp_path / "clone"
-    assert outside_repo(tmp_path / "shared" / "data" / "bunny.off", root, allowed=())
+    assert outside_repo(tmp_path / "sibling" / "data" / "bunny.off", root, allowed=())
     assert outside_repo(tmp_path / "clone-other" / "x", root, allowed=())  # a prefix is not the folder
     assert not outside_repo(root / "data" / "meshes" / "bunny.off", root, allowed=())
     assert not outside_repo(tmp_path.parent / "elsewhere", root, allowed=())  # not beside the clone
     assert not outside_repo(tmp_path / "python" / "os.py", root, allowed=(str(tmp_path / "python"),))
     # a clone inside an allowed place (the temporary folder): its siblings are still beside it
-    assert outside_repo(tmp_path / "shared" / "x", root, allowed=(str(tmp_path.parent),))
+    assert outside_repo(tmp_path / "sibling" / "x", root, allowed=(str(tmp_path.parent),))
     assert not outside_repo(tmp_path.parent / "pytest-of-me" / "x", root, allowed=(str(tmp_path.parent),))
     # a clone directly in an allowed place: nothing to tell apart
     assert not guarded(root, allowed=(str(tmp_path),)) and guarded(root, allowed=())
