@@ -85,13 +85,8 @@ def triangles(mesh, mirror_about="", verts=None):
     symmetric solve about axis ``mirror_about`` (with the Basis ``verts``), the polygons fanned
     so that mirror polygons give mirror triangles (``solver.symmetry.mirror_fan``)."""
     if mirror_about:
-        loops = np.empty(len(mesh.loops), np.int32)
-        mesh.loops.foreach_get("vertex_index", loops)
-        sizes = np.empty(len(mesh.polygons), np.int32)
-        mesh.polygons.foreach_get("loop_total", sizes)
-        starts = np.empty(len(mesh.polygons), np.int32)
-        mesh.polygons.foreach_get("loop_start", starts)
-        polys = [loops[a:a + k] for a, k in zip(starts, sizes)]
+        loops, sizes = _polygon_loops(mesh)
+        polys = np.split(loops, np.cumsum(sizes)[:-1]) if len(sizes) else []  # loops in polygon order
         tris, owner = mirror_fan(polys, mirror_partners(verts, mirror_about))
         return tris.astype(np.int32), owner.astype(np.int32)
     mesh.calc_loop_triangles()
@@ -109,14 +104,19 @@ def _digest(*arrays):
     return h.hexdigest()
 
 
-def topology(mesh):
-    """Fingerprint of vertex count and polygon connectivity (not coordinates: sculpting keeps
-    landmark bindings valid, adding or deleting geometry does not)."""
+def _polygon_loops(mesh):
+    """The vertex of every loop (l,) and each polygon's loop count (p,)."""
     loops = np.empty(len(mesh.loops), np.int32)
     mesh.loops.foreach_get("vertex_index", loops)
     sizes = np.empty(len(mesh.polygons), np.int32)
     mesh.polygons.foreach_get("loop_total", sizes)
-    return _digest(np.array([len(mesh.vertices)]), loops, sizes)
+    return loops, sizes
+
+
+def topology(mesh):
+    """Fingerprint of vertex count and polygon connectivity (not coordinates: sculpting keeps
+    landmark bindings valid, adding or deleting geometry does not)."""
+    return _digest(np.array([len(mesh.vertices)]), *_polygon_loops(mesh))
 
 
 def landmark_empties(obj):

@@ -95,34 +95,54 @@ def _shown_coords(obj, depsgraph):
     return data.base_coords(obj.data)
 
 
-def _mirror_partners(obj, made, axis, anchor, coll):
-    """Give each new vertex landmark Empty (``made``: vertex -> Empty) a partner Empty at its
-    vertex's mirror partner, reusing a landmark already bound there, and link the two. Returns
-    (number of Empties added, vertices without a partner)."""
-    rest = data.base_coords(obj.data)
-    partner = mirror_partners(rest, axis)
-    topo = data.topology(obj.data)
-    existing = {e.plastic_landmark.vertex: e for e in data.landmark_empties(obj)
-                if e.plastic_landmark.topology == topo and e.plastic_landmark.face < 0}
-    bm = bmesh.from_edit_mesh(obj.data)              # Edit Mode shows the active key
-    bm.verts.ensure_lookup_table()
+def _link_mirror_partners(made, existing, mate_of, new_mate):
+    """Link each new landmark Empty (``made``: key -> Empty) with the one at its mirror key,
+    ``mate_of(key)``: the partner's key, ``key`` itself (on the plane: no partner needed) or None
+    (no partner). ``existing`` (key -> Empty) is reused where it has one; ``new_mate(key)`` makes
+    and binds the others. Returns (number of Empties added, keys without a partner)."""
     added, lonely = 0, []
-    for index, empty in list(made.items()):
-        mate_vertex = int(partner[index])
-        if mate_vertex < 0:
-            lonely.append(index)
+    for key, empty in list(made.items()):
+        mate_key = mate_of(key)
+        if mate_key is None:
+            lonely.append(key)
             continue
-        if mate_vertex == index:                     # on the plane: its own partner
+        if mate_key == key:
             continue
-        mate = existing.get(mate_vertex)
+        mate = existing.get(mate_key)
         if mate is None:
-            mate = _new_landmark(obj, coll, obj.matrix_world @ bm.verts[mate_vertex].co)
-            _bind(mate, obj, mate_vertex, rest[mate_vertex], topo)
-            mate.plastic_landmark.anchor = anchor
-            existing[mate_vertex] = mate
+            mate = existing[mate_key] = new_mate(mate_key)
             added += 1
         empty.plastic_landmark.mirror, mate.plastic_landmark.mirror = mate, empty
     return added, lonely
+
+
+def _mirror_setup(obj, axis, faces):
+    """What both kinds of mirror partner need: Basis coordinates, the vertex mirror map, the
+    topology fingerprint, the coordinates Edit Mode shows (the active key), and the landmarks
+    already bound of that kind (key -> Empty)."""
+    mesh = obj.data
+    rest = data.base_coords(mesh)
+    topo = data.topology(mesh)
+    shown = np.array([v.co for v in bmesh.from_edit_mesh(mesh).verts], np.float64)
+    existing = {(lm.face if faces else lm.vertex): e for e, lm in
+                ((e, e.plastic_landmark) for e in data.landmark_empties(obj))
+                if lm.topology == topo and (lm.face >= 0) == faces}
+    return rest, mirror_partners(rest, axis), topo, shown, existing
+
+
+def _mirror_partners(obj, made, axis, anchor, coll):
+    """Give each new vertex landmark (``made``: vertex -> Empty) a partner at its vertex's mirror
+    partner. Returns (number of Empties added, vertices without a partner)."""
+    rest, partner, topo, shown, existing = _mirror_setup(obj, axis, faces=False)
+
+    def new_mate(v):
+        mate = _new_landmark(obj, coll, obj.matrix_world @ Vector(shown[v]))
+        _bind(mate, obj, v, rest[v], topo)
+        mate.plastic_landmark.anchor = anchor
+        return mate
+
+    return _link_mirror_partners(made, existing, lambda v: int(partner[v]) if partner[v] >= 0 else None,
+                                 new_mate)
 
 
 def _mirror_face_partners(obj, made, axis, anchor, coll):
@@ -130,35 +150,30 @@ def _mirror_face_partners(obj, made, axis, anchor, coll):
     centre): the partner sits at the centre of the mirror polygon. Returns (number of Empties
     added, polygons without a mirror polygon)."""
     mesh = obj.data
-    rest = data.base_coords(mesh)
-    partner = mirror_partners(rest, axis)
+    rest, partner, topo, shown, existing = _mirror_setup(obj, axis, faces=True)
     tris, polys = data.triangles(mesh)
     polygon_of = {frozenset(p.vertices): p.index for p in mesh.polygons}
-    topo = data.topology(mesh)
-    existing = {e.plastic_landmark.face: e for e in data.landmark_empties(obj)
-                if e.plastic_landmark.topology == topo and e.plastic_landmark.face >= 0}
-    bm = bmesh.from_edit_mesh(mesh)                  # Edit Mode shows the active key
-    shown = np.array([v.co for v in bm.verts], np.float64)
-    added, lonely = 0, []
-    for t, empty in list(made.items()):
+    points = {}  # mirror triangle -> (barycentric, rest point) of the mirror polygon's centre
+
+    def mate_of(t):
         corners = list(mesh.polygons[int(polys[t])].vertices)
         mirror = polygon_of.get(frozenset(partner[corners].tolist())) if (partner[corners] >= 0).all() else None
-        if mirror is None:
-            lonely.append(int(polys[t]))
-            continue
-        if mirror == polys[t]:                       # straddles the plane: its own partner
-            continue
+        if mirror is None or mirror == polys[t]:    # no mirror polygon, or it straddles the plane
+            return None if mirror is None else t
         centre = rest[list(mesh.polygons[mirror].vertices)].mean(axis=0)
         u, bary, point = _closest_point(rest, tris, np.flatnonzero(polys == mirror), centre)
-        mate = existing.get(u)
-        if mate is None:
-            mate = _new_landmark(obj, coll, obj.matrix_world @ Vector(bary @ shown[tris[u]]))
-            _bind_point(mate, obj, u, tris[u], bary, point, topo)
-            mate.plastic_landmark.anchor = anchor
-            existing[u] = mate
-            added += 1
-        empty.plastic_landmark.mirror, mate.plastic_landmark.mirror = mate, empty
-    return added, lonely
+        points[u] = bary, point
+        return u
+
+    def new_mate(u):
+        bary, point = points[u]
+        mate = _new_landmark(obj, coll, obj.matrix_world @ Vector(bary @ shown[tris[u]]))
+        _bind_point(mate, obj, u, tris[u], bary, point, topo)
+        mate.plastic_landmark.anchor = anchor
+        return mate
+
+    added, lonely = _link_mirror_partners(made, existing, mate_of, new_mate)
+    return added, [int(polys[t]) for t in lonely]
 
 
 def _bind_nearest(obj, empties, points, coll=None):

@@ -64,8 +64,8 @@ class Mirror:
 
 
 def _partners(X, a):
-    """(partner (n,) of each vertex or -1, plane coordinate, diagonal) for the mirror normal to
-    axis index ``a`` through the bounding-box centre."""
+    """(partner (n,) of each vertex or -1, plane coordinate) for the mirror normal to axis index
+    ``a`` through the bounding-box centre."""
     from scipy.spatial import cKDTree
 
     lo, hi = X.min(axis=0), X.max(axis=0)
@@ -74,7 +74,7 @@ def _partners(X, a):
     reflected[:, a] = 2.0 * plane - X[:, a]
     dist, partner = cKDTree(X).query(reflected)
     partner[(dist > TOLERANCE * diag) | (partner[partner] != np.arange(len(X)))] = -1
-    return partner, plane, diag
+    return partner, plane
 
 
 def mirror_partners(X, axis):
@@ -105,7 +105,7 @@ def mirror_map(X, faces, axis):
     plane normal to ``axis`` ("x", "y", "z" or 0..2). Raises MeshError naming the vertices or
     faces without a mirror partner."""
     a = AXES[axis] if isinstance(axis, str) else int(axis)
-    partner, plane, _ = _partners(X, a)
+    partner, plane = _partners(X, a)
     bad = np.flatnonzero(partner < 0)
     name = "xyz"[a]
     if bad.size:

@@ -36,7 +36,9 @@ def falloff_lines(obj):
         return None
     verts = data.base_coords(obj.data)
     empties = [e for e in data.landmark_empties(obj) if not e.plastic_landmark.anchor]
-    rest, valid = data.rest_points(verts, data.triangles(obj.data)[0], empties)
+    # Loop triangles only for face landmarks: this runs on every redraw of the viewport.
+    tris = data.triangles(obj.data)[0] if any(e.plastic_landmark.face >= 0 for e in empties) else None
+    rest, valid = data.rest_points(verts, tris, empties)
     empties, rest = [e for e, ok in zip(empties, valid) if ok], rest[valid]
     m = data.matrix(obj)
     if not empties or abs(np.linalg.det(m[:3, :3])) < 1e-12:

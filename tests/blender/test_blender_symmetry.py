@@ -81,6 +81,15 @@ def test_symmetric_solve_gives_a_mirror_symmetric_key():
     assert key[v, 2] > 0.2                              # the pull was made
 
 
+def test_a_vertex_without_partner_gets_no_mirror_landmark(capsys):
+    obj, verts, _v = _sheet(symmetric=False)
+    moved = int(np.argmin(verts[:, 0] + verts[:, 1]))        # the vertex _sheet moved off its place
+    u.add_landmarks(obj, [moved])
+    assert len(data.landmark_empties(obj)) == 1
+    assert data.landmark_empties(obj)[0].plastic_landmark.mirror is None
+    assert "1 selected vertices have no mirror partner about X" in capsys.readouterr().out
+
+
 def test_asymmetric_mesh_gets_a_clear_message():
     obj, _verts, v = _sheet(symmetric=False)
     (e,) = u.add_landmarks(obj, [v])
