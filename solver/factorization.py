@@ -7,6 +7,7 @@ matrix of the same pattern.
 """
 
 import threading
+import weakref
 
 import numpy as np
 import scipy.sparse as sp
@@ -94,7 +95,11 @@ class _CholmodPattern:
     """What a CHOLMOD factorization needs from the pattern of a symmetric CSC matrix: the
     entries of its lower triangle, a cvxopt matrix of that pattern whose values are replaced
     per factorization, and the nested-dissection ordering (less fill than CHOLMOD's own AMD on
-    shell stiffness matrices, see :func:`nested_dissection`)."""
+    shell stiffness matrices, see :func:`nested_dissection`). ``spare`` holds factors of
+    this pattern that no :class:`CholmodFactor` uses any more: CHOLMOD refactors one in place,
+    which skips the symbolic analysis (a third of a factorization's time on shells)."""
+
+    SPARES = 4  # a solve holds at most a state's factor and a trial's at once
 
     def __init__(self, K):
         from cvxopt import matrix, spmatrix
@@ -110,6 +115,11 @@ class _CholmodPattern:
                                ints(cols[self.lower]), (n, n))
         self.perm = ints(pattern_piece("ordering", K, nested_dissection))
         self.lock = threading.Lock()  # self.matrix holds one matrix's values at a time
+        self.spare = []
+
+    def release(self, chol):
+        if len(self.spare) < self.SPARES:
+            self.spare.append(chol)  # list.append is atomic: safe from a finalizer in any thread
 
 
 class CholmodFactor:
@@ -127,15 +137,23 @@ class CholmodFactor:
             K = K.sorted_indices()
         pattern = pattern_piece("cholmod_pattern", K, _CholmodPattern)
         self._superlu = None
+        try:
+            chol = pattern.spare.pop()
+        except IndexError:
+            chol = None
         with pattern.lock:
             pattern.matrix.V = matrix(K.data[pattern.lower])
-            self._chol = cholmod.symbolic(pattern.matrix, p=pattern.perm)
+            if chol is None:
+                chol = cholmod.symbolic(pattern.matrix, p=pattern.perm)
             try:
-                cholmod.numeric(pattern.matrix, self._chol)
+                cholmod.numeric(pattern.matrix, chol)
             except ArithmeticError:
-                self._chol = None
-        if self._chol is None:
+                chol = None                  # a failed factor is not refactored again
+        self._chol = chol
+        if chol is None:
             self._superlu = SuperLUFactor(K)
+        else:
+            weakref.finalize(self, pattern.release, chol)
 
     def solve(self, b):
         if self._superlu is not None:

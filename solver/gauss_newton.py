@@ -433,11 +433,13 @@ class GaussNewton:
             x_pred = pb.dofs.add(state.x, step.dy)
             if not self.eq.valid(x_pred, state.x):
                 x_pred = state.x
+            newton = self.timings.get("newton_count", 0)
             eq = self.equilibrium(p_new, x_pred, max_iters=s.trial_newton, cancel=cancel)
             if eq is None:
                 if cancel():
                     return Stop.CANCELLED, trust
                 log.debug("mu %.2e moved %.3f: trial equilibrium failed", trust.mu, moved)
+                self.timings.count("discarded_newton", self.timings["newton_count"] - newton)
                 trust, final = trust.rejected(moved), False
                 continue
             res_new = self.residual(p_new, eq.x, motions_new)
@@ -446,6 +448,7 @@ class GaussNewton:
             log.debug("mu %.2e moved %.3f pred %.3e rho %.3f newton %d", trust.mu, moved, pred, rho,
                       eq.iterations)
             if not trust.accepts(rho):
+                self.timings.count("discarded_newton", self.timings["newton_count"] - newton)
                 trust, final = trust.rejected(moved), False
                 continue
             return _Accepted(State(p_new, eq, motions_new), res_new, phi_new, step), trust.accepted(rho)

@@ -74,3 +74,24 @@ def test_cholmod_hands_indefinite_matrices_to_superlu():
     assert f._superlu is not None
     b = np.ones(400)
     np.testing.assert_allclose(K @ f.solve(b), b, atol=1e-9)
+
+
+@needs_cholmod
+def test_cholmod_refactors_a_dropped_factor_in_place_and_never_a_live_one():
+    import gc
+
+    from plastic_deform.solver.factorization import CholmodFactor, pattern_piece
+
+    K = grid_laplacian(25).tocsr()
+    b = np.random.default_rng(2).standard_normal(K.shape[0])
+    kept = CholmodFactor(K)
+    dropped = CholmodFactor(3.0 * K)
+    pattern = pattern_piece("cholmod_pattern", K.tocsc(), lambda K: None)
+    spare = dropped._chol
+    del dropped
+    gc.collect()
+    assert any(c is spare for c in pattern.spare)
+    reused = CholmodFactor(5.0 * K)
+    assert reused._chol is spare  # refactored in place: no symbolic analysis
+    np.testing.assert_allclose(reused.solve(b), spla.spsolve(5.0 * K.tocsc(), b), atol=1e-10)
+    np.testing.assert_allclose(kept.solve(b), spla.spsolve(K.tocsc(), b), atol=1e-10)  # untouched
