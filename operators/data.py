@@ -42,7 +42,7 @@ class Problem:
     landmarks: list  # k vertex indices, then surface points (loop triangle, (w0, w1, w2))
     targets: np.ndarray  # (k, 3) Empty positions, object space
     weights: np.ndarray  # (k,)
-    fixed: np.ndarray  # anchor vertex indices
+    fixed: list  # anchor vertex indices, then surface anchors (loop triangle, (w0, w1, w2))
     protect: np.ndarray  # (n,) protect weights in [0, 1], or None
     empties: list  # Empty names, parallel to landmarks
     settings: object  # solver Settings
@@ -197,10 +197,14 @@ def gather(obj, **overrides):
     fixed = set(anchor_vertices(obj).tolist())
     pulls = {}  # vertex -> (Empty, world position, weight)
     points = []  # surface landmarks: (Empty, (face, barycentric), object-space target, weight)
+    held = []  # surface anchors: (face, barycentric)
     for e in landmark_empties(obj):
         lm = e.plastic_landmark
         if lm.face >= 0:
-            points.append(_surface_landmark(obj, e, loop_tris, verts, topo))
+            if lm.anchor:
+                held.append(_surface_binding(e, loop_tris, topo))
+            else:
+                points.append(_surface_landmark(obj, e, loop_tris, topo))
             continue
         if lm.vertex < 0 or lm.vertex >= n or lm.topology != topo:
             raise PlasticError(
@@ -216,14 +220,16 @@ def gather(obj, **overrides):
             pulls[lm.vertex] = (e, world, lm.weight)
     for v in fixed:
         pulls.pop(v, None)  # an anchored vertex is held, not pulled
-    if not pulls and all(e.plastic_landmark.anchor for e, *_ in points):
+    if not pulls and not points:
         raise PlasticError(f"'{obj.name}' has no landmarks to pull. Select vertices in Edit Mode "
                            "and use Add Landmarks, then move the Empties (anchors alone move nothing).")
 
     if tris is not loop_tris:   # the symmetric split: the same points on the solve's triangles
-        points = [(e, _on_triangles(np.array(bary) @ verts[loop_tris[f]],
-                                    np.flatnonzero(polys == loop_polys[f]), tris, verts), t, w)
-                  for e, (f, bary), t, w in points]
+        def split(f, bary):
+            return _on_triangles(np.array(bary) @ verts[loop_tris[f]],
+                                 np.flatnonzero(polys == loop_polys[f]), tris, verts)
+        points = [(e, split(*binding), t, w) for e, binding, t, w in points]
+        held = [split(*binding) for binding in held]
     order = sorted(pulls)
     weights = [pulls[v][2] for v in order] + [p[3] for p in points]
     if not any(w > 0 for w in weights):
@@ -235,7 +241,7 @@ def gather(obj, **overrides):
     return Problem(
         name=obj.name, uid=obj.session_uid, vertices=verts, triangles=tris, polygons=polys,
         landmarks=[int(v) for v in order] + [p[1] for p in points], targets=targets,
-        weights=np.array(weights, np.float64), fixed=np.array(sorted(fixed), np.int64),
+        weights=np.array(weights, np.float64), fixed=[int(v) for v in sorted(fixed)] + held,
         empties=[pulls[v][0].name for v in order] + [p[0].name for p in points],
         protect=group_weights(obj, settings.protect_group, "Protect"),
         settings=solver_settings,
@@ -245,19 +251,23 @@ def gather(obj, **overrides):
         key_name=settings.key_name or "Plastic Deform", new_key=settings.new_key)
 
 
-def _surface_landmark(obj, empty, tris, verts, topo):
-    """``(empty, (face, barycentric), target (1, 3) object space, weight)`` of an Empty bound to
-    a face. Anchors are vertices in the solver (eliminated coordinates), so a locked surface
-    landmark holds by pulling its point to where it is at rest."""
+def _surface_binding(empty, tris, topo):
+    """``(face, barycentric)`` of an Empty bound to a face of the loop triangles ``tris``; a
+    locked one is a surface anchor, held exactly by the solver wherever its Empty is."""
     lm = empty.plastic_landmark
     if not (lm.face < len(tris) and lm.topology == topo and tuple(tris[lm.face]) == tuple(lm.corners)):
         raise PlasticError(
             f"The mesh was edited after '{empty.name}' was bound (face {lm.face} no longer "
             "matches). Use Rebind Landmarks, or delete and re-add it.")
+    return int(lm.face), tuple(float(w) for w in lm.barycentric)
+
+
+def _surface_landmark(obj, empty, tris, topo):
+    """``(empty, (face, barycentric), target (1, 3) object space, weight)`` of an Empty bound to
+    a face."""
+    binding = _surface_binding(empty, tris, topo)
     world = _check_transform(empty, "Empty")[:3, 3]
-    bary = tuple(float(w) for w in lm.barycentric)
-    target = (np.array(bary) @ verts[tris[lm.face]] if lm.anchor else to_object(obj, world))
-    return empty, (int(lm.face), bary), np.reshape(target, (1, 3)), lm.weight
+    return empty, binding, to_object(obj, world.reshape(1, 3)), empty.plastic_landmark.weight
 
 
 def _on_triangles(point, faces, tris, verts):

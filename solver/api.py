@@ -21,7 +21,7 @@ from .loose import bind, follow
 from .mesh import check_geometry, check_landmarks
 from .plasticity import identity_plasticity
 from .reuse import Reuse, fingerprint
-from .shell import Dofs, Shell
+from .shell import Dofs, Shell, Tie
 from .symmetry import AXES, mirror_map, mirrored_landmarks
 
 
@@ -203,10 +203,11 @@ class NormalizedProblem:
     """One solve's fixed data on the normalized mesh: DoFs with anchors and gauges, the shell,
     landmark selection and weights, and the rigid DoFs of components the anchors do not pin.
     Landmark ``ℓ`` sits at ``(W @ x)[ℓ]``: ``W`` (k, n) csr holds identity rows for vertex
-    landmarks and barycentric rows for surface points (:func:`~.mesh.check_landmarks`).
+    landmarks and barycentric rows for surface points (:func:`~.mesh.check_landmarks`); the
+    surface anchors ``A`` (s, n) csr are held at ``A @ X`` by a :class:`~.shell.Tie`.
     (The add-on's ``operators.data.Problem`` is another thing: a Blender object's gathered input.)"""
 
-    def __init__(self, X, topology, W, targets, weights, fixed, settings, scale, messages,
+    def __init__(self, X, topology, W, targets, weights, fixed, A, settings, scale, messages,
                  reuse, protect, mirror=None):
         n = len(X)
         self.mirror = mirror
@@ -221,17 +222,20 @@ class NormalizedProblem:
         is_anchor = np.zeros(n, bool)
         is_anchor[fixed] = True
         lm_comp = topology.vertex_component[W.indices[W.indptr[:-1]]]  # a face is in one part
+        held_points, held_comp = A @ X, topology.vertex_component[A.indices[A.indptr[:-1]]]
+        tied = np.zeros(n, bool)
+        tied[A.indices] = True
         loose = []
         for c in range(topology.n_components):
             verts = np.flatnonzero(topology.vertex_component == c)
-            anchors = verts[is_anchor[verts]]
+            anchors = np.vstack([X[verts[is_anchor[verts]]], held_points[held_comp == c]])
             mine = lm_comp == c
             if not mine.any():
                 if not len(anchors):
                     loose.append(c)
                 fixed_mask[verts] = True
                 continue
-            pins, rigid = rigid_gauge(X, verts, anchors)
+            pins, rigid = rigid_gauge(X, verts, anchors, tied)
             for v, (F, axes) in pins.items():
                 frames[int(v)] = F
                 fixed_mask[v] |= axes
@@ -268,10 +272,12 @@ class NormalizedProblem:
         gauges = sorted(frames)
         self.shell_key = fingerprint(X, topology.faces, topology.opposite, fixed_mask,
                                      np.array(gauges, int), np.array([frames[v] for v in gauges]),
-                                     settings.poisson)
+                                     settings.poisson, A.indptr, A.indices, A.data)
 
         def build():
-            dofs = Dofs(n, fixed_mask, frames)
+            untied = fixed_mask.any(axis=1)
+            untied[gauges] = True                # pivots are whole, unrotated vertices
+            dofs = Dofs(n, fixed_mask, frames, Tie(A, X, ~untied) if A.shape[0] else None)
             return dofs, Shell(X, topology, dofs, self.thickness_start, settings.poisson)
 
         # The shell's own thickness is that of its first solve: the loop takes each stage's
@@ -319,7 +325,7 @@ def prepare(vertices, triangles, landmarks, targets, fixed=(), settings=None, we
     check_geometry(vertices, triangles)
     topology = reuse.get("topology", fingerprint(triangles, len(vertices), backend.name),
                          lambda: backend.topology(triangles, len(vertices)))
-    W, targets, fixed, weights = check_landmarks(
+    W, targets, fixed, weights, anchors = check_landmarks(
         len(vertices), landmarks, targets, fixed, weights, referenced=topology.referenced,
         triangles=triangles)
     protect = check_protect(len(vertices), protect)
@@ -337,9 +343,11 @@ def prepare(vertices, triangles, landmarks, targets, fixed=(), settings=None, we
         k = W.shape[0]
         W, targets, weights = mirrored_landmarks(mirror, W, targets, weights, 1.0)
         fixed = np.union1d(fixed, mirror.vertices[fixed]).astype(np.int64)
+        if anchors.shape[0]:
+            anchors = mirrored_landmarks(mirror, anchors, anchors @ X, np.ones(anchors.shape[0]), 1.0)[0]
         protect = np.maximum(protect, protect[mirror.vertices])
         messages.append(f"symmetric about {settings.symmetry}: {W.shape[0] - k} landmarks mirrored")
-    problem = NormalizedProblem(X, topology, W, targets, weights, fixed,
+    problem = NormalizedProblem(X, topology, W, targets, weights, fixed, anchors,
                                 settings, scale, messages, reuse, protect, mirror)
     targets = targets * scale + center
     gn = GaussNewton(problem, settings, backend, Timings(), reuse)
@@ -353,7 +361,8 @@ def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, *,
     vertices (n, 3), triangles (m, 3) consistently oriented; landmarks: k vertex indices, or a
     list whose entries are vertex indices or surface points ``(face, (w0, w1, w2))`` (the point
     ``Σ w_i vertices[triangles[face, i]]``, w ≥ 0 summing to 1), with targets (k, 3); fixed:
-    anchor vertices held at their rest positions; weights (k,) per-landmark.
+    anchors held at their rest positions, vertex indices or surface points of the same form
+    (held exactly, docs/design.md §6); weights (k,) per-landmark.
     progress(iteration, vertices) is called once per Gauss-Newton iteration (index 0 = start);
     cancel is a threading.Event or a callable returning True to stop (the best iterate so far is
     returned with ``cancelled=True``); warm_start is a :class:`PlasticState` on the same triangles;
@@ -386,6 +395,7 @@ def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, *,
             if np.shape(warm_start.vertices) != vertices.shape:
                 raise SolverError(f"warm start has {len(warm_start.vertices)} vertices, the mesh has {len(vertices)}")
             X = np.where(setup.problem.stationary[:, None], X, (warm_start.vertices - center) / scale)
+            X = setup.problem.dofs.constrain(X)
     timings.add("setup", start)
     p0 = (warm_start.as_array() if warm_start is not None else identity_plasticity(m)).ravel()
     p0 = np.where(gn.free, p0, gn.p0)            # frozen faces start (and stay) at the input

@@ -122,9 +122,11 @@ def parse_landmarks(data, source="landmarks"):
 
     A landmark is ``{"vertex": i, "target": [x, y, z]}`` or a surface point ``{"face": f,
     "barycentric": [w0, w1, w2], "target": [x, y, z]}`` (``f`` indexes the triangles of the
-    triangulated mesh); either may have a ``"weight"``.
+    triangulated mesh); either may have a ``"weight"``. An entry of ``"fixed"`` (an anchor) is a
+    vertex index or a surface point ``{"face": f, "barycentric": [w0, w1, w2]}``.
 
-    Returns ``(landmarks list[int | (int, list[float])], targets list[list[float]], fixed list[int], weights
+    Returns ``(landmarks list[int | (int, list[float])], targets list[list[float]], fixed
+    list[int | (int, list[float])], weights
     list[float] or None, settings dict, protect list[[int, float]] or None, warnings
     list[str])``. Value checks (ranges, NaN, duplicates) are left to the solver
     (:func:`~plastic_deform.solver.mesh.check_landmarks`, :func:`~.locality.check_protect`).
@@ -177,8 +179,10 @@ def parse_landmarks(data, source="landmarks"):
         targets.append([float(c) for c in target])
         weights.append(float(weight))
     fixed = data.get("fixed", [])
-    if not (isinstance(fixed, list) and all(_is_int(f) for f in fixed)):
-        raise InputError(f"{source}: \"fixed\" must be a list of integer vertex indices")
+    if not isinstance(fixed, list):
+        raise InputError(f"{source}: \"fixed\" must be a list of vertex indices and "
+                         "{\"face\": f, \"barycentric\": [w0, w1, w2]} points")
+    fixed = [_anchor(entry, f"{source}: fixed[{i}]", warnings) for i, entry in enumerate(fixed)]
     settings = data.get("settings", {})
     if not isinstance(settings, dict):
         raise InputError(f"{source}: \"settings\" must be an object, got {type(settings).__name__}")
@@ -188,6 +192,24 @@ def parse_landmarks(data, source="landmarks"):
             for e in protect)):
         raise InputError(f"{source}: \"protect\" must be a list of [vertex, weight] pairs")
     return landmarks, targets, fixed, (weights if any_weight else None), settings, protect, warnings
+
+
+def _anchor(entry, where, warnings):
+    """An entry of ``"fixed"``: a vertex index, or ``(face, [w0, w1, w2])`` for a surface point."""
+    if _is_int(entry):
+        return entry
+    if not (isinstance(entry, dict) and "face" in entry and "barycentric" in entry):
+        raise InputError(f"{where}: expected a vertex index or {{\"face\": f, \"barycentric\": "
+                         f"[w0, w1, w2]}}, got {json.dumps(entry)}")
+    for key in entry:
+        if key not in ("face", "barycentric"):
+            warnings.append(f"{where}: ignoring unknown key {key!r}")
+    face, bary = entry["face"], entry["barycentric"]
+    if not _is_int(face):
+        raise InputError(f"{where}.face must be an integer triangle index, got {face!r}")
+    if not (isinstance(bary, list) and len(bary) == 3 and all(_is_number(c) for c in bary)):
+        raise InputError(f"{where}.barycentric must be a list of 3 numbers, got {json.dumps(bary)}")
+    return face, [float(c) for c in bary]
 
 
 def load_landmarks(path):
@@ -343,8 +365,7 @@ def run_solve(args, err=sys.stderr):
         say(format_iteration(iteration))
 
     cancel = threading.Event()
-    kwargs = dict(fixed=np.asarray(fixed, dtype=np.int64), settings=settings, progress=progress,
-                  cancel=cancel)
+    kwargs = dict(fixed=fixed, settings=settings, progress=progress, cancel=cancel)
     if weights is not None:
         kwargs["weights"] = np.asarray(weights, dtype=np.float64)
     if protect is not None:

@@ -98,24 +98,30 @@ def _frame(u, v):
     return np.stack([a, b, np.cross(a, b)], axis=1)
 
 
-def rigid_gauge(X, vertices, anchors, tol=1e-6):
+def rigid_gauge(X, vertices, anchors, avoid=None, tol=1e-6):
     """Gauge pins and rigid DoFs for one component.
 
+    ``anchors`` (a, 3): the points held in place (anchor vertices and surface anchors);
+    ``avoid`` (n,) bool: vertices not to pin where others will do (those of surface anchors,
+    whose coordinates the anchor ties together, :class:`~.shell.Tie`).
     Returns ``(pins, rigid)``: ``pins`` maps a vertex to ``(frame (3, 3), fixed_axes (3,) bool)``;
     ``rigid`` is a :class:`Rigid` or None when the anchors already pin every rigid mode.
     """
     P = X[vertices]
     scale = np.ptp(P, axis=0).max() or 1.0
-    A = X[anchors]
+    A = np.asarray(anchors, dtype=np.float64).reshape(-1, 3)
+    pickable = np.ones(len(vertices), bool) if avoid is None else ~avoid[vertices]
+    if not pickable.any():
+        pickable[:] = True
     rank = 0
-    if len(anchors):
+    if len(A):
         sv = np.linalg.svd(A - A.mean(0), compute_uv=False)
         rank = 1 + int((sv > tol * scale).sum())                # points, line, plane
     if rank >= 3:
         return {}, None
 
     def farthest(from_pts_dist):
-        return vertices[int(np.argmax(from_pts_dist))]
+        return vertices[int(np.argmax(np.where(pickable, from_pts_dist, -np.inf)))]
 
     pins = {}
     if rank == 2:                                                # collinear anchors: spin about the line
@@ -126,13 +132,13 @@ def rigid_gauge(X, vertices, anchors, tol=1e-6):
         pins[c] = (_frame(axis, X[c] - o), np.array([False, False, True]))
         return pins, Rigid(vertices, o, axis[:, None], np.zeros((3, 0)))
     if rank == 1:
-        a = anchors[0]
+        o = A[0]
         translations = np.zeros((3, 0))
     else:
-        a = vertices[int(np.argmin(np.linalg.norm(P - P.mean(0), axis=1)))]
+        a = farthest(-np.linalg.norm(P - P.mean(0), axis=1))     # the most central vertex
         pins[a] = (np.eye(3), np.array([True, True, True]))
+        o = X[a]
         translations = np.eye(3)
-    o = X[a]
     b = farthest(np.linalg.norm(P - o, axis=1))
     u = normalize(X[b] - o)
     off = (P - o) - np.outer((P - o) @ u, u)

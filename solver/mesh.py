@@ -547,39 +547,41 @@ def _int_indices(values, what):
 BARYCENTRIC_TOLERANCE = 1e-6
 
 
-def _landmark_entries(landmarks):
-    """Split a landmark list into vertex indices and surface points.
+def _point_entries(entries, what="landmark"):
+    """Split a list of landmarks (``what="landmark"``) or anchors (``"anchor"``) into vertex
+    indices and surface points.
 
     Returns ``(vertex (k,) int64, face (k,) int64, bary (k, 3) float64, on_vertex (k,) bool)``:
     entry ``i`` is vertex ``vertex[i]`` where ``on_vertex[i]``, else the surface point
     ``(face[i], bary[i])``. A list of plain indices takes the vectorized path of
-    :func:`_int_indices`.
+    :func:`_int_indices`. Errors name entry positions (``landmarks=`` or ``fixed=``).
     """
-    entries = landmarks if isinstance(landmarks, (list, tuple)) else None
-    if entries is None or (not any(_is_surface_point(e) for e in entries) and _is_rectangular(entries)):
-        vertex = _int_indices(landmarks, "landmarks")
+    kind = "landmarks" if what == "landmark" else "fixed"
+    listed = entries if isinstance(entries, (list, tuple)) else None
+    if listed is None or (not any(_is_surface_point(e) for e in listed) and _is_rectangular(listed)):
+        vertex = _int_indices(entries, kind)
         k = vertex.size
         return vertex, np.zeros(k, np.int64), np.zeros((k, 3)), np.ones(k, bool)
-    k = len(entries)
+    k = len(listed)
     vertex, face, bary = np.zeros(k, np.int64), np.zeros(k, np.int64), np.zeros((k, 3))
     on_vertex = np.ones(k, bool)
-    for i, e in enumerate(entries):
+    for i, e in enumerate(listed):
         if _is_surface_point(e):
             f, w = e
             if not isinstance(f, (int, np.integer)) or isinstance(f, (bool, np.bool_)):
-                raise LandmarkError(f"landmark #{i}: the face must be an integer index, got {f!r}",
-                                    landmarks=[i])
+                raise LandmarkError(f"{what} #{i}: the face must be an integer index, got {f!r}",
+                                    **{kind: [i]})
             try:
                 bary[i] = np.asarray(w, dtype=np.float64)
             except (TypeError, ValueError):
-                raise LandmarkError(f"landmark #{i} (face {f}): barycentric weights must be "
-                                    f"3 numbers, got {w!r}", landmarks=[i]) from None
+                raise LandmarkError(f"{what} #{i} (face {f}): barycentric weights must be "
+                                    f"3 numbers, got {w!r}", **{kind: [i]}) from None
             face[i], on_vertex[i] = f, False
         elif isinstance(e, (int, np.integer)) and not isinstance(e, (bool, np.bool_)):
             vertex[i] = e
         else:
-            raise LandmarkError(f"landmark #{i} must be a vertex index or (face, (w0, w1, w2)), "
-                                f"got {e!r}", landmarks=[i])
+            raise LandmarkError(f"{what} #{i} must be a vertex index or (face, (w0, w1, w2)), "
+                                f"got {e!r}", **{kind: [i]})
     return vertex, face, bary, on_vertex
 
 
@@ -606,9 +608,14 @@ def check_landmarks(n_vertices, landmarks, targets, fixed=(), weights=None, refe
     ``triangles[face] = (a, b, c)`` at ``w0 X_a + w1 X_b + w2 X_c`` (w ≥ 0, Σw = 1 within
     ``BARYCENTRIC_TOLERANCE``, then normalized to sum 1 exactly).
 
+    An anchor (an entry of ``fixed``) is a vertex index or a surface point of the same form.
+
     Returns ``(W (k, n) csr float64, targets (k, 3) float64, fixed (f,) int64 sorted unique,
-    weights (k,) float64)``: landmark ``i`` sits at ``(W @ X)[i]``; a vertex landmark's row is a
-    row of the identity, a surface point's has its three barycentric weights (zeros dropped).
+    weights (k,) float64, A (s, n) csr float64)``: landmark ``i`` sits at ``(W @ X)[i]``; a
+    vertex landmark's row is a row of the identity, a surface point's has its three barycentric
+    weights (zeros dropped). ``fixed`` are the anchor vertices, ``A`` the rows of the surface
+    anchors held at ``A @ X``; a surface anchor on one vertex (weights (1, 0, 0)) is that vertex
+    in ``fixed``, one on fixed vertices only holds nothing more and is dropped.
     Landmark order is kept; a vertex listed twice with identical (bitwise equal) target and
     weight is merged into its first occurrence (surface points are never merged). ``weights``
     may be None (all 1), a scalar or a (k,) array.
@@ -619,7 +626,7 @@ def check_landmarks(n_vertices, landmarks, targets, fixed=(), weights=None, refe
     with different targets or weights (``vertices=``), negative or non-finite weights
     (``landmarks=`` positions), a vertex that is both fixed and a landmark (``vertices=``), a
     surface point with a face out of range or bad barycentric weights, or on fixed vertices only
-    (``landmarks=`` positions).
+    (``landmarks=`` positions; ``fixed=`` positions for a bad surface anchor).
 
     ``referenced``: optional (n,) bool mask of vertices used by a triangle
     (``Topology.referenced``); a landmark on an unreferenced vertex is then an error
@@ -627,13 +634,14 @@ def check_landmarks(n_vertices, landmarks, targets, fixed=(), weights=None, refe
     ``triangles`` (m, 3): needed for surface points.
     """
     n = int(n_vertices)
-    lm, face, bary, on_vertex = _landmark_entries(landmarks)
-    fx = _int_indices(fixed, "fixed")
+    lm, face, bary, on_vertex = _point_entries(landmarks)
+    av, af, ab, a_on = _point_entries(fixed, "anchor")
+    fx = av[a_on]
     if lm.size == 0:
-        if fx.size == 0:
+        if av.size == 0:
             raise LandmarkError("nothing to solve for: no landmarks and no fixed vertices")
         raise LandmarkError(
-            f"no landmarks: {fx.size} fixed vertices but no landmark to move", vertices=np.unique(fx)
+            f"no landmarks: {av.size} anchors but no landmark to move", vertices=np.unique(fx)
         )
     k = lm.size
 
@@ -670,6 +678,10 @@ def check_landmarks(n_vertices, landmarks, targets, fixed=(), weights=None, refe
     if not on_vertex.all():
         tris = np.zeros((0, 3), np.int64) if triangles is None else np.asarray(triangles).reshape(-1, 3)
         _check_surface_points(face, bary, on_vertex, len(tris), named)
+    if not a_on.all():
+        tris = np.zeros((0, 3), np.int64) if triangles is None else np.asarray(triangles).reshape(-1, 3)
+        _check_surface_points(af, ab, a_on, len(tris), lambda i: f"anchor #{i} (face {af[i]})",
+                              "anchor", "fixed")
     out = np.flatnonzero((fx < 0) | (fx >= n))
     if out.size:
         raise LandmarkError(
@@ -707,7 +719,13 @@ def check_landmarks(n_vertices, landmarks, targets, fixed=(), weights=None, refe
         keep = np.sort(np.concatenate([first, np.flatnonzero(~on_vertex)]))
         lm, face, bary, on_vertex, tg, w = (a[keep] for a in (lm, face, bary, on_vertex, tg, w))
 
-    fx = np.unique(fx)
+    A = _landmark_matrix(n, av, af, ab, a_on, triangles)[np.flatnonzero(~a_on)]
+    one = np.diff(A.indptr) == 1                         # (1, 0, 0): that vertex is the anchor
+    fx = np.unique(np.concatenate([fx, A.indices[A.indptr[:-1][one]]]))
+    held = np.zeros(n, bool)
+    held[fx] = True
+    free_corners = np.add.reduceat(~held[A.indices], A.indptr[:-1]) if A.nnz else np.zeros(0, int)
+    A = A[np.flatnonzero(~one & (free_corners > 0))]
     both = np.intersect1d(lm[on_vertex], fx)
     if both.size:
         if both.size == 1:
@@ -728,11 +746,11 @@ def check_landmarks(n_vertices, landmarks, targets, fixed=(), weights=None, refe
             + list_some([f"#{i} (face {face[i]})" for i in pinned]),
             landmarks=pinned,
         )
-    return W, tg, fx, w
+    return W, tg, fx, w, A
 
 
-def _check_surface_points(face, bary, on_vertex, m, named):
-    """LandmarkError (``landmarks=``) for the first kind of bad surface point found."""
+def _check_surface_points(face, bary, on_vertex, m, named, what="landmark", kind="landmarks"):
+    """LandmarkError (``kind=`` positions) for the first kind of bad surface point found."""
     surface = ~on_vertex
     total = bary.sum(axis=1)
     for bad, why in (
@@ -744,8 +762,8 @@ def _check_surface_points(face, bary, on_vertex, m, named):
     ):
         bad = np.flatnonzero(bad)
         if bad.size:
-            raise LandmarkError(f"{bad.size} surface landmarks with {why}: "
-                                + list_some([named(i) for i in bad]), landmarks=bad)
+            raise LandmarkError(f"{bad.size} surface {what}s with {why}: "
+                                + list_some([named(i) for i in bad]), **{kind: bad})
 
 
 def _landmark_matrix(n, vertex, face, bary, on_vertex, triangles):

@@ -6,14 +6,16 @@ Chain rule through the fundamental-form entries (docs/design.md §5):
     K_t   = J_αᵀ H_α J_α + J_IIᵀ H_II J_II + Σ g_α ∇²α + Σ g_II ∇²II        (18 x 18)
     B_t   = J_αᵀ ∂g_α/∂p + J_IIᵀ ∂g_II/∂p                                   (18 x 15)
 
-Unknowns live in a reduced DoF space (:class:`Dofs`): fixed coordinates are eliminated, and a few
+Unknowns live in a reduced DoF space (:class:`Dofs`): fixed coordinates are eliminated, a few
 gauge vertices may use a rotated frame so that pinning one or two of their coordinates removes
-exactly the rigid modes the anchors leave free (docs/design.md §6).
+exactly the rigid modes the anchors leave free, and surface anchors eliminate one vertex each
+by an affine change of variables (:class:`Tie`; docs/design.md §6).
 """
 
 import copy
 
 import numpy as np
+import scipy.linalg
 import scipy.sparse as sp
 
 from .forms import SecondForm, first_form, first_form_hessian, mat_to_sym, stencil_slots
@@ -21,11 +23,50 @@ from .material import StVK
 from .plasticity import N_LOCAL, PlasticForms, RestGeometry
 
 
+class Tie:
+    """Surface anchors held exactly: ``A x = A X`` (r independent rows of barycentric weights,
+    the same for each axis), solved for one *pivot* vertex per row, ``x_P = A_P⁻¹ (A X − A_R x_R)``
+    (``P`` the pivots, ``R`` the other columns). The pivots are picked by column-pivoted QR among
+    ``candidates`` (fully free vertices without a gauge frame), so ``A_P`` is well conditioned;
+    rows that depend on others (two anchors at one point) are dropped.
+
+    ``rows`` (r, n) csr, ``pivots`` (r,), ``inv`` = A_P⁻¹ (r, r), ``rest`` = A X (r, 3),
+    ``M`` = −A_P⁻¹ A_R (r, n) csr, zero on the pivot columns: ``dx_P = M dx``.
+    """
+
+    def __init__(self, A, X, candidates):
+        A = sp.csr_matrix(A)
+        cand = np.intersect1d(np.unique(A.indices), np.flatnonzero(candidates))
+        Ac = A[:, cand].toarray()
+        rows = cols = np.zeros(0, np.int64)
+        if Ac.size:
+            _, R, rows = scipy.linalg.qr(Ac.T, mode="economic", pivoting=True)
+            d = np.abs(np.diag(R))
+            rows = np.sort(rows[:int((d > 1e-9 * d.max()).sum())])
+            _, _, cols = scipy.linalg.qr(Ac[rows], mode="economic", pivoting=True)
+        self.rows, self.pivots = A[rows], cand[cols[:len(rows)]]
+        self.inv = np.linalg.inv(self.rows[:, self.pivots].toarray())
+        self.rest = self.rows @ X
+        M = (-sp.csr_matrix(self.inv) @ self.rows).tolil()
+        M[:, self.pivots] = 0.0
+        self.M = M.tocsr()
+        self.M.eliminate_zeros()
+
+    def project(self, x):
+        """x (n, 3) with the pivots moved so that ``A x = A X`` (a copy)."""
+        x = x.copy()
+        x[self.pivots] += self.inv @ (self.rest - self.rows @ x)
+        return x
+
+
 class Dofs:
     """Reduced coordinates y: ``x_v = F_v y_v`` (F_v orthonormal, identity but for gauge vertices),
-    with the coordinates in ``fixed`` (boolean (n, 3), in the y frame) eliminated."""
+    with the coordinates in ``fixed`` (boolean (n, 3), in the y frame) eliminated and, with a
+    :class:`Tie`, the pivots' coordinates too: the free y (``n_free``, where the shell assembles)
+    are ``P z`` of the unknowns z (``n_reduced``), ``P`` (n_free, n_reduced) the identity on the
+    others and the rows of ``Tie.M`` on the pivots. ``P`` is None without surface anchors."""
 
-    def __init__(self, n, fixed, frames=None):
+    def __init__(self, n, fixed, frames=None, tie=None):
         self.n = n
         self.frames = frames or {}
         self.fixed = np.asarray(fixed, bool).reshape(n, 3)
@@ -34,6 +75,23 @@ class Dofs:
         self.index[free] = np.arange(free.sum())
         self.n_free = int(free.sum())
         self.free = np.flatnonzero(free)
+        self.tie, self.P = tie, None
+        if tie is not None and len(tie.pivots):
+            pivot = self.index[3 * tie.pivots[:, None] + np.arange(3)].ravel()   # (i, axis) order
+            keep = np.setdiff1d(np.arange(self.n_free), pivot)
+            S = sp.csr_matrix((np.ones(len(keep)), (keep, np.arange(len(keep)))),
+                              shape=(self.n_free, len(keep)))
+            partners = np.unique(tie.M.indices)
+            tied = (sp.kron(tie.M[:, partners], sp.eye(3)) @ self._x_rows(partners) @ S).tocoo()
+            self.P = (S + sp.csr_matrix((tied.data, (pivot[tied.row], tied.col)),
+                                        shape=S.shape)).tocsr()
+        self.n_reduced = self.n_free if self.P is None else self.P.shape[1]
+
+    def reduce(self, a, both=False):
+        """``Pᵀ a`` (a gradient or the rows of B), ``Pᵀ a P`` with ``both`` (K)."""
+        if self.P is None:
+            return a
+        return (self.P.T @ a @ self.P).tocsr() if both else self.P.T @ a
 
     def to_y(self, x):
         y = x.copy()
@@ -47,13 +105,23 @@ class Dofs:
             x[v] = F @ y[v]
         return x
 
-    def add(self, x, dy_free, step=1.0):
-        """x + step * (free update in y), returned in x coordinates."""
+    def add(self, x, dz, step=1.0):
+        """x + step * (update ``dz`` of the unknowns), in x coordinates; the tie is enforced
+        again so round-off does not build up."""
         y = self.to_y(x).ravel()
-        y[self.free] += step * dy_free
-        return self.to_x(y.reshape(-1, 3))
+        y[self.free] += step * (dz if self.P is None else self.P @ dz)
+        return self.constrain(self.to_x(y.reshape(-1, 3)))
+
+    def constrain(self, x):
+        """x (n, 3) with the surface anchors at rest (:meth:`Tie.project`); x itself without."""
+        return x if self.P is None else self.tie.project(x)
 
     def x_to_free_rows(self, vertices):
+        """Sparse (3k, n_reduced) map from the unknowns to the x coordinates of ``vertices``."""
+        rows = self._x_rows(vertices)
+        return rows if self.P is None else (rows @ self.P).tocsr()
+
+    def _x_rows(self, vertices):
         """Sparse (3k, n_free) map from free y-DoFs to the x coordinates of ``vertices``."""
         rows, cols, vals = [], [], []
         for r, v in enumerate(vertices):
@@ -161,7 +229,8 @@ class Shell:
         return self.material.evaluate(alpha, second.II, plastic.abar, plastic.bbar, order=0).W.sum()
 
     def derivatives(self, x, plastic, hessian=True, project=False, mixed=False):
-        """Energy, reduced gradient, reduced K (optionally PSD-projected per element), and B
+        """Energy, gradient, K (optionally PSD-projected per element) in the unknowns of
+        :class:`Dofs`, and B
         (``mixed``; ``out["mixed"]()`` computes it afterwards from the same pieces)."""
         alpha, Ja = first_form(x, self.faces)
         second = SecondForm(x, self.faces, self.opposite)
@@ -173,8 +242,8 @@ class Shell:
         g += (mat.g_II[:, None, :] @ JII)[:, 0]
         out = {"energy": mat.W.sum()}
         g = self._rotate_local(g[:, :, None], (0,))[:, :, 0]
-        out["gradient"] = np.bincount(self.local_dof[self.local_dof >= 0], weights=g[self.local_dof >= 0],
-                                      minlength=self.dofs.n_free)
+        out["gradient"] = self.dofs.reduce(np.bincount(
+            self.local_dof[self.local_dof >= 0], weights=g[self.local_dof >= 0], minlength=self.dofs.n_free))
         if hessian:
             K = np.zeros((m, 18, 18))
             K[:, :9, :9] = np.swapaxes(Ja, 1, 2) @ (mat.H_alpha @ Ja) + first_form_hessian(mat.g_alpha)
@@ -182,7 +251,7 @@ class Shell:
             if project:
                 K = _psd_project(K)
             K = self._rotate_local(K, (0, 1))
-            out["K"] = self.K_pattern.assemble(K.reshape(m, -1).ravel())
+            out["K"] = self.dofs.reduce(self.K_pattern.assemble(K.reshape(m, -1).ravel()), both=True)
 
         def mixed_derivative():
             dga_da, dgb_da, dgb_db = mat.mixed()
@@ -194,7 +263,7 @@ class Shell:
             Bl[:, :9] = np.swapaxes(Ja, 1, 2) @ dga
             Bl += np.swapaxes(JII, 1, 2) @ dgb
             Bl = self._rotate_local(Bl, (0,))
-            return self.B_pattern.assemble(Bl.reshape(m, -1).ravel())
+            return self.dofs.reduce(self.B_pattern.assemble(Bl.reshape(m, -1).ravel())).tocsr()
 
         if mixed:
             out["B"] = mixed_derivative()

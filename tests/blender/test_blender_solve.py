@@ -147,7 +147,7 @@ def test_anchor_vertex_group():
     top = int(np.argmax(verts[:, 2]))
     (e,) = u.add_landmarks(obj, [top])
     e.location.z += 0.3
-    assert set(data.gather(obj).fixed.tolist()) == set(low)
+    assert set(data.gather(obj).fixed) == set(low)
     assert _solve(obj) == {'FINISHED'}
     co = u.world_key_coords(obj, "Plastic Deform")
     assert np.abs(co[low] - verts[low]).max() < 1e-5

@@ -178,10 +178,36 @@ def test_reset_puts_the_empty_back_on_its_surface_point_and_a_lock_holds_it():
     empty.location = (5, 5, 5)
     assert bpy.ops.plastic_deform.reset_landmarks(name=empty.name) == {'FINISHED'}
     np.testing.assert_allclose(empty.matrix_world.translation, _world(obj, point), atol=1e-5)
-    # locked, a surface landmark is held where it is at rest, wherever its Empty is
+    # locked, a face Empty is a surface anchor, wherever the Empty is
     empty.location = (5, 5, 5)
     empty.plastic_landmark.anchor = True
     u.add_landmarks(obj, [3])
     problem = data.gather(obj)
-    i = problem.empties.index(empty.name)
-    np.testing.assert_allclose(problem.targets[i], point, atol=1e-6)
+    assert problem.empties == [data.landmark_empties(obj)[-1].name] and problem.landmarks == [3]
+    (face, bary), = problem.fixed
+    assert face == 7 and np.allclose(bary, [0.1, 0.1, 0.8], atol=1e-5)
+
+
+def test_a_locked_face_empty_holds_its_point_exactly_in_the_solve():
+    obj = u.make_sphere()
+    obj.plastic_deform.max_iters = 12
+    verts = data.base_coords(obj.data)
+    tris, _ = data.triangles(obj.data)
+    centres = verts[tris].mean(axis=1)
+    held = [int(np.argmax(centres @ d)) for d in ([0, 0, -1], [-0.5, 0.9, -0.3], [0.5, 0, 0.85])]
+    w = np.array([1 / 3, 1 / 3, 1 / 3])
+    for f in held:
+        _add_at_cursor(obj, w @ verts[tris[f]], anchor=True).location = (4, 4, 4)   # Empty moved: no matter
+    top = int(np.argmax(verts[:, 2]))
+    (pull,) = u.add_landmarks(obj, [top])
+    pull.location.z += 0.3
+    problem = data.gather(obj)
+    assert sorted(f for f, _ in problem.fixed) == sorted(held)
+    bpy.context.view_layer.objects.active = obj
+    assert bpy.ops.plastic_deform.solve('EXEC_DEFAULT') == {'FINISHED'}
+    key = data.key_coords(obj.data.shape_keys.key_blocks["Plastic Deform"])
+    diag = np.linalg.norm(np.ptp(verts, axis=0))
+    for f in held:                 # held to the key's float32 precision, its corners moved
+        assert np.linalg.norm(w @ key[tris[f]] - w @ verts[tris[f]]) <= 1e-6 * diag
+    assert np.abs(key[tris[held]] - verts[tris[held]]).max() > 1e-3 * diag
+    assert key[top, 2] - verts[top, 2] > 0.2

@@ -220,3 +220,24 @@ def test_a_bad_face_landmark_exit_2(grid_case):
     lines = proc.stderr.splitlines()
     assert len(lines) == 1 and "non-finite barycentric weights: #0 (face 3)" in lines[0], proc.stderr
     assert not out.exists()
+
+
+def test_a_face_anchor_holds_end_to_end(grid_case):
+    """{"face", "barycentric"} in "fixed": the point stays where it is while the corner moves,
+    through the JSON file and the OBJ written with round-trip precision."""
+    c = grid_case
+    triangle, bary = 2 * 24 + 1, [1 / 3, 1 / 3, 1 / 3]       # the second triangle of quad 24
+    quad = c["quads"][24]
+    corners = [quad[0], quad[2], quad[3]]
+    rest = np.array(bary) @ c["v"][corners]
+    c["lm"].write_text(json.dumps({
+        "landmarks": [{"vertex": c["corner"], "target": [1.0, 1.0, 0.15]}],
+        "fixed": c["fixed"] + [{"face": triangle, "barycentric": bary}], "settings": {"max_iters": 5}}))
+    out = c["dir"] / "out.obj"
+    proc = run_cli(c["mesh"], c["lm"], "-o", out, "--backend", "python")
+    assert proc.returncode == 0, proc.stderr
+    v2, _ = read_mesh(out)
+    diag = np.linalg.norm(np.ptp(c["v"], axis=0))
+    assert np.linalg.norm(np.array(bary) @ v2[corners] - rest) <= 1e-9 * diag
+    assert np.abs(v2[corners] - c["v"][corners]).max() > 1e-4      # its corners did move
+    assert v2[c["corner"], 2] > 0.05

@@ -15,7 +15,7 @@ from solver_meshes import grid, icosphere, topology
 def build(X, F, thickness=0.02, anchors=()):
     topo = topology(F, len(X))
     verts = np.arange(len(X))
-    pins, _ = rigid_gauge(X, verts, np.asarray(anchors, int))
+    pins, _ = rigid_gauge(X, verts, X[np.asarray(anchors, int)])
     fixed = np.zeros((len(X), 3), bool)
     fixed[list(anchors)] = True
     frames = {}

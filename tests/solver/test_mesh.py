@@ -487,17 +487,17 @@ def test_check_geometry_degenerate():
 
 
 def test_check_landmarks_normalizes():
-    W, tg, fx, w = check_landmarks(10, [3, 5], [[0, 0, 1], [1, 2, 3]], fixed=[0, 2, 0])
+    W, tg, fx, w, _ = check_landmarks(10, [3, 5], [[0, 0, 1], [1, 2, 3]], fixed=[0, 2, 0])
     assert fx.dtype == np.int64 and tg.dtype == w.dtype == np.float64
     assert W.toarray().tolist() == np.eye(10)[[3, 5]].tolist()     # rows of the identity
     assert fx.tolist() == [0, 2] and w.tolist() == [1, 1]
     assert tg.shape == (2, 3)
-    lm, tg, fx, w = check_landmarks(10, np.array([7]), [1, 2, 3], weights=2)
+    lm, tg, fx, w, _ = check_landmarks(10, np.array([7]), [1, 2, 3], weights=2)
     assert tg.tolist() == [[1, 2, 3]] and w.tolist() == [2.0] and fx.tolist() == []
 
 
 def test_duplicate_landmark_same_target_merged():
-    W, tg, fx, w = check_landmarks(10, [5, 3, 5], [[1, 1, 1], [0, 0, 0], [1, 1, 1]])
+    W, tg, fx, w, _ = check_landmarks(10, [5, 3, 5], [[1, 1, 1], [0, 0, 0], [1, 1, 1]])
     assert W.indices.tolist() == [5, 3] and tg.tolist() == [[1, 1, 1], [0, 0, 0]]
 
 

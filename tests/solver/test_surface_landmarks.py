@@ -75,7 +75,7 @@ def test_falloff_is_measured_from_the_surface_point():
 
 def test_check_landmarks_builds_barycentric_rows():
     F = np.array([[0, 1, 2], [1, 3, 2]])
-    W, tg, fx, w = check_landmarks(4, [(1, (0.2, 0.3, 0.5)), 0, (0, (0.0, 1.0, 0.0))],
+    W, tg, fx, w, _ = check_landmarks(4, [(1, (0.2, 0.3, 0.5)), 0, (0, (0.0, 1.0, 0.0))],
                                    np.zeros((3, 3)), triangles=F)
     np.testing.assert_array_equal(W.toarray(), [[0, 0.2, 0.5, 0.3], [1, 0, 0, 0], [0, 1, 0, 0]])
     assert W.nnz == 5                                      # the zero weights are not stored
