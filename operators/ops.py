@@ -293,17 +293,25 @@ class PLASTIC_DEFORM_OT_add_landmark_at_cursor(_AddsLandmarks, bpy.types.Operato
 
     @classmethod
     def poll(cls, context):
-        return context.mode == 'OBJECT' and data.mesh_for(context) is not None
+        return context.mode in ('OBJECT', 'EDIT_MESH') and data.mesh_for(context) is not None
 
     def execute(self, context):
         obj = data.mesh_for(context)
         mesh = obj.data
+        shown = None
+        if mesh.is_editmode:
+            # Edit Mode keeps its changes in the bmesh: flush them into the mesh (Edit Mode stays
+            # on, nothing is lost) so the binding is on the mesh the solver will see; found on
+            # the surface Edit Mode shows (the active key).
+            shown = np.array([v.co for v in bmesh.from_edit_mesh(mesh).verts], np.float64)
+            obj.update_from_editmode()
         tris, _ = data.triangles(mesh)
         if not len(tris):
             self.report({'ERROR'}, f"'{obj.name}' has no faces to put a landmark on.")
             return {'CANCELLED'}
         # Found on the surface as shown (a solved key, an armature), bound at rest on the Basis.
-        shown = _shown_coords(obj, context.evaluated_depsgraph_get())
+        if shown is None:
+            shown = _shown_coords(obj, context.evaluated_depsgraph_get())
         cursor = data.to_object(obj, np.array([context.scene.cursor.location]))[0]
         t, bary, point = _nearest_on_surface(shown, tris, cursor)
         coll = _landmark_collection(obj, context.scene)

@@ -211,3 +211,27 @@ def test_a_locked_face_empty_holds_its_point_exactly_in_the_solve():
         assert np.linalg.norm(w @ key[tris[f]] - w @ verts[tris[f]]) <= 1e-6 * diag
     assert np.abs(key[tris[held]] - verts[tris[held]]).max() > 1e-3 * diag
     assert key[top, 2] - verts[top, 2] > 0.2
+
+
+def test_add_landmark_at_cursor_in_edit_mode_binds_on_the_edited_mesh_and_keeps_the_edits():
+    obj = u.make_sphere()
+    bpy.ops.object.mode_set(mode='EDIT')
+    bm = bmesh.from_edit_mesh(obj.data)
+    bm.verts.ensure_lookup_table()
+    top = max(bm.verts, key=lambda v: v.co.z)
+    top.co.z += 0.5                                          # an edit not yet in the mesh data
+    bmesh.ops.delete(bm, geom=[min(bm.verts, key=lambda v: v.co.z)], context='VERTS')   # topology
+    bmesh.update_edit_mesh(obj.data)
+    face = next(f for f in bm.faces if top in f.verts)
+    point = np.mean([v.co for v in face.verts], axis=0)      # on the edited surface
+    edited = np.array([v.co for v in bm.verts])
+    empty = _add_at_cursor(obj, point)
+    assert obj.mode == 'EDIT'
+    bpy.ops.object.mode_set(mode='OBJECT')
+    np.testing.assert_allclose(data.base_coords(obj.data), edited, atol=1e-6)   # edits kept
+    lm = empty.plastic_landmark
+    assert lm.topology == data.topology(obj.data)
+    np.testing.assert_allclose(_bound_point(obj, lm), point, atol=1e-5)
+    np.testing.assert_allclose(empty.matrix_world.translation, point, atol=1e-5)
+    (face, _), = data.gather(obj).landmarks                  # valid for the solve
+    assert face == lm.face
