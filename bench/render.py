@@ -140,9 +140,10 @@ def _subsample(idx, k=60):
     return idx[np.linspace(0, len(idx) - 1, k).round().astype(np.int64)]
 
 
-def render_case(case, shapes, out_png, labels, size=320, samples=16, threads=0):
+def render_case(case, shapes, out_png, labels, size=320, samples=16, threads=0, view=None):
     """Render ``shapes`` ({method: (n, 3) array or None}, in METHODS order) of ``case`` into one
-    labelled PNG strip ``out_png``; returns its path."""
+    labelled PNG strip ``out_png``; returns its path. ``view``: (direction towards the camera,
+    up), by default the case's from VIEWS."""
     demo = _import_demo()
     import bpy
     from mathutils import Matrix
@@ -166,7 +167,7 @@ def render_case(case, shapes, out_png, labels, size=320, samples=16, threads=0):
     V0, F = case.vertices, case.triangles
     present = {m: x for m, x in shapes.items() if x is not None}
     allpts = np.concatenate(list(present.values()) + [case.targets])
-    direction, up = VIEWS.get(case.name, DEFAULT_VIEW)
+    direction, up = view or VIEWS.get(case.name, DEFAULT_VIEW)
     cx, cy, cz = _camera_frame(direction, np.asarray(up, float))
     center = (allpts.min(0) + allpts.max(0)) / 2
     rel = allpts - center
