@@ -6,8 +6,8 @@
   triangle is the edge *opposite* its local vertex ``e``), boundary, components; raises
   :class:`MeshError` for non-manifold edges, inconsistent orientation, repeated vertices.
 - :func:`check_geometry`: non-finite coordinates, degenerate triangles.
-- :func:`check_landmarks`: normalizes and validates landmarks (vertices or surface points),
-  targets, anchors and weights.
+- :func:`check_landmarks`: normalizes and validates landmarks and anchors (vertices or surface
+  points), targets and weights.
 
 Every error names the problem and carries the offending indices (``err.elements``).
 """

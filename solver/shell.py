@@ -63,8 +63,8 @@ class Dofs:
     """Reduced coordinates y: ``x_v = F_v y_v`` (F_v orthonormal, identity but for gauge vertices),
     with the coordinates in ``fixed`` (boolean (n, 3), in the y frame) eliminated and, with a
     :class:`Tie`, the pivots' coordinates too: the free y (``n_free``, where the shell assembles)
-    are ``P z`` of the unknowns z (``n_reduced``), ``P`` (n_free, n_reduced) the identity on the
-    others and the rows of ``Tie.M`` on the pivots. ``P`` is None without surface anchors."""
+    are ``P z`` of the unknowns z, ``P`` (n_free, n_free − 3 r) the identity on the others and
+    the rows of ``Tie.M`` on the pivots. ``P`` is None without surface anchors."""
 
     def __init__(self, n, fixed, frames=None, tie=None):
         self.n = n
@@ -85,7 +85,6 @@ class Dofs:
             tied = (sp.kron(tie.M[:, partners], sp.eye(3)) @ self._x_rows(partners) @ S).tocoo()
             self.P = (S + sp.csr_matrix((tied.data, (pivot[tied.row], tied.col)),
                                         shape=S.shape)).tocsr()
-        self.n_reduced = self.n_free if self.P is None else self.P.shape[1]
 
     def reduce(self, a, both=False):
         """``Pᵀ a`` (a gradient or the rows of B), ``Pᵀ a P`` with ``both`` (K)."""
@@ -117,7 +116,8 @@ class Dofs:
         return x if self.P is None else self.tie.project(x)
 
     def x_to_free_rows(self, vertices):
-        """Sparse (3k, n_reduced) map from the unknowns to the x coordinates of ``vertices``."""
+        """Sparse (3k, number of unknowns) map from the unknowns to the x coordinates of
+        ``vertices``."""
         rows = self._x_rows(vertices)
         return rows if self.P is None else (rows @ self.P).tocsr()
 

@@ -129,3 +129,13 @@ def test_a_warm_start_that_moved_the_point_starts_from_it_held():
     r = solve(X, F, lm, d + [0.0, 0.0, 0.1], [*fixed, (f, w)], Settings(max_iters=3),
               warm_start=before.plastic)
     assert np.linalg.norm(point(r.vertices, F, f, w) - point(X, F, f, w)) <= 1e-9 * diag(X)
+
+
+def test_anchors_that_repeat_a_point_or_fill_a_triangle_are_held_once():
+    """Dependent rows (the same point twice) are dropped; three points of one triangle hold it."""
+    X, F, lm, fixed = pull_case()
+    d = X[lm] + [0.0, 0.3, 0.4]
+    held = [(60, (0.5, 0.25, 0.25)), (60, (0.5, 0.25, 0.25)), (60, (0.2, 0.6, 0.2)), (60, (0.1, 0.1, 0.8))]
+    r = solve(X, F, lm, d, [*fixed, *held], Settings(max_iters=3))
+    assert r.iterations[-1].index >= 1
+    np.testing.assert_allclose(r.vertices[F[60]], X[F[60]], rtol=0, atol=1e-9 * diag(X))
