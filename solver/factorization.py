@@ -99,7 +99,7 @@ class _CholmodPattern:
     this pattern that no :class:`CholmodFactor` uses any more: CHOLMOD refactors one in place,
     which skips the symbolic analysis (a third of a factorization's time on shells)."""
 
-    SPARES = 4  # a solve holds at most a state's factor and a trial's at once
+    SPARES = 1  # the one dropped before the next factorization: memory for one factor more
 
     def __init__(self, K):
         from cvxopt import matrix, spmatrix

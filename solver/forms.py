@@ -72,6 +72,19 @@ def _normal_jacobians(a, b, c):
     return skew(c - b), skew(a - c), skew(b - a)
 
 
+def mid_edge_scalars(x, faces, opposite):
+    """II (m, 3) without derivatives (for the energy alone): ``II_e = q_e · n_e``."""
+    p = x[faces]
+    o = x[np.where(opposite < 0, faces, opposite)]
+    Nt = cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    II = np.empty((len(faces), 3))
+    for e in range(3):
+        a, b = p[:, (e + 2) % 3], p[:, (e + 1) % 3]
+        n = normalize(Nt + cross(b - a, o[:, e] - a) * (opposite[:, e] >= 0)[:, None])
+        II[:, e] = (n * (a + b - 2 * p[:, e])).sum(1)
+    return II
+
+
 class SecondForm:
     """Mid-edge scalars II_e of the current mesh and their derivatives on the flap stencil.
 

@@ -46,6 +46,7 @@ PHI_FLOOR = 1e-20     # Φ of a normalized mesh below which only round-off is le
 STILL = 1e-6          # a step that would move no vertex more than this (diagonal 1) once the
                       # landmarks are reached is not taken: the shape is final
 FROZEN = 1e8          # bias on frozen DoFs in A: P⁻¹ then barely couples them to the free ones
+EXPLICIT_CG_TOLERANCE = 1e-6  # CG's relative residual when J is formed (products are cheap)
 THINNING_NEWTON = 20  # Newton steps for the equilibrium of a thinner shell: one that converges
                       # does so in a few; one creeping along a buckling mode would fail anyway,
                       # and the thicker shell is kept instead
@@ -301,7 +302,10 @@ class GaussNewton:
             return out * free
 
         grad = self.gradient(state, residual, J_lT)
-        z, iters = pcg(H, -grad, precond, s.cg_tolerance, s.cg_max_iters, cancel)
+        # An implicit product costs two K solves: the step is solved inexactly (truncated
+        # Gauss-Newton; the trust region absorbs it). With J formed a product is two matvecs.
+        tol = min(s.cg_tolerance, EXPLICIT_CG_TOLERANCE) if explicit else s.cg_tolerance
+        z, iters = pcg(H, -grad, precond, tol, s.cg_max_iters, cancel)
         self.timings.count("cg", iters)
         if explicit:
             self.timings.count("explicit_jacobian")

@@ -24,11 +24,32 @@ def _inner(G, basis):
     return np.einsum("mij,cij->mc", G, basis)
 
 
+def _trace_weights(basis):
+    """W (16, 9) with W[(i, j, k, l), (c, d)] = (basis_c)_jk (basis_d)_li (see StVK._quadratic)."""
+    return np.einsum("cjk,dli->ijklcd", basis, basis).reshape(16, 9)
+
+
+_SYM_TRACES, _II_TRACES = _trace_weights(SYM_BASIS), _trace_weights(II_BASIS)
+
+
 def _tr(X):
     return X[..., 0, 0] + X[..., 1, 1]
 
 
 class StVK:
+    """The material of thickness h and Poisson ratio ν; :meth:`evaluate` gives its values on faces."""
+
+    def __init__(self, thickness, poisson):
+        self.ka, self.kb = thickness / 8, thickness ** 3 / 24
+        self.c1, self.c2 = lame(poisson)
+
+    def evaluate(self, alpha, II, abar, bbar, order=2):
+        """:class:`StVKFaces` at forms alpha, II (m, 3) and plastic forms ā, b̄ (m, 2, 2), up to
+        derivatives of ``order``: a new object, so blocks of faces may be evaluated in parallel."""
+        return StVKFaces(self, alpha, II, abar, bbar, order)
+
+
+class StVKFaces:
     """Energy, gradient and Hessian w.r.t. (alpha, II), and mixed derivatives w.r.t. (ā, b̄).
 
     Shapes: ``W`` (m,), ``g_alpha``/``g_II`` (m, 3), ``H_alpha``/``H_II`` (m, 3, 3); alpha and II
@@ -36,11 +57,8 @@ class StVK:
     last index the direction ``SYM_BASIS[c]``.
     """
 
-    def __init__(self, thickness, poisson):
-        self.ka, self.kb = thickness / 8, thickness ** 3 / 24
-        self.c1, self.c2 = lame(poisson)
-
-    def evaluate(self, alpha, II, abar, bbar, order=2):
+    def __init__(self, law, alpha, II, abar, bbar, order):
+        self.ka, self.kb, self.c1, self.c2 = law.ka, law.kb, law.c1, law.c2
         c1, c2 = self.c1, self.c2
         A, det = sym2_inverse(abar)
         if np.any(det <= 0):
@@ -56,24 +74,26 @@ class StVK:
         psi_b = c1 / 2 * self.trMb ** 2 + c2 * _tr(Mb @ Mb)
         self.W = self.sd * (self.ka * psi_a + self.kb * psi_b)
         if order == 0:
-            return self
+            return
         self.AdaA, self.AdbA = A @ self.da @ A, A @ self.db @ A
         self.Ga = sd * self.ka * (c1 * self.trMa[:, None, None] * A + 2 * c2 * self.AdaA)
         self.Gb = sd * self.kb * (c1 * self.trMb[:, None, None] * A + 2 * c2 * self.AdbA)
         self.g_alpha = _inner(self.Ga, SYM_BASIS)
         self.g_II = _inner(self.Gb, II_BASIS)
         if order == 1:
-            return self
-        self.H_alpha = self._quadratic(SYM_BASIS, self.ka)
-        self.H_II = self._quadratic(II_BASIS, self.kb)
-        return self
+            return
+        self.H_alpha = self._quadratic(SYM_BASIS, _SYM_TRACES, self.ka)
+        self.H_II = self._quadratic(II_BASIS, _II_TRACES, self.kb)
 
-    def _quadratic(self, basis, k):
-        """Hessian of sd·k·Ψ(A X) in X = Σ x_c basis_c: c1 <A,Bc><A,Bd> + 2 c2 tr(A Bc A Bd)."""
-        A = self.A
+    def _quadratic(self, basis, traces, k):
+        """Hessian of sd·k·Ψ(A X) in X = Σ x_c basis_c: c1 <A,Bc><A,Bd> + 2 c2 tr(A Bc A Bd).
+
+        tr(A Bc A Bd) = Σ A_ij A_kl (Bc)_jk (Bd)_li: the products A_ij A_kl (m, 16) times a
+        constant (16, 9) matrix ``traces`` of the basis, one GEMM instead of m small products."""
+        m, A = len(self.A), self.A
         trA = _inner(A, basis)                                   # (m, 3)
-        AB = np.einsum("mij,cjk->mcik", A, basis)                # A basis_c
-        tr2 = np.einsum("mcij,mdji->mcd", AB, AB)
+        AA = (A.reshape(m, 4, 1) * A.reshape(m, 1, 4)).reshape(m, 16)
+        tr2 = (AA @ traces).reshape(m, 3, 3)
         return (self.sd * k)[:, None, None] * (self.c1 * trA[:, :, None] * trA[:, None, :] + 2 * self.c2 * tr2)
 
     def mixed(self):

@@ -13,12 +13,15 @@ by an affine change of variables (:class:`Tie`; docs/design.md §6).
 """
 
 import copy
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 
-from .forms import SecondForm, first_form, first_form_hessian, mat_to_sym, stencil_slots
+from .forms import SecondForm, first_form, first_form_hessian, mat_to_sym, mid_edge_scalars, stencil_slots
 from .material import StVK
 from .plasticity import N_LOCAL, PlasticForms, RestGeometry
 
@@ -135,21 +138,65 @@ class Dofs:
 
 
 class _Pattern:
-    """CSR pattern + scatter map for summing per-element blocks (np.bincount, no COO→CSR each time)."""
+    """CSR pattern + scatter map for summing per-element blocks (np.bincount, no COO→CSR each
+    time): ``per`` entries per element, in element order; summed over a slice of elements at a
+    time (:meth:`part`), so the elements can be evaluated block by block."""
 
-    def __init__(self, rows, cols, shape):
+    def __init__(self, rows, cols, shape, per):
         valid = (rows >= 0) & (cols >= 0)
-        self.valid = valid
         key = rows[valid] * shape[1] + cols[valid]
         uniq, self.scatter = np.unique(key, return_inverse=True)
+        self.valid, self.per = valid, per
+        self.starts = np.concatenate([[0], np.cumsum(valid.reshape(-1, per).sum(1))])
         self.indices = (uniq % shape[1]).astype(np.int64)
         r = uniq // shape[1]
         self.indptr = np.searchsorted(r, np.arange(shape[0] + 1)).astype(np.int64)
         self.shape, self.nnz = shape, len(uniq)
 
-    def assemble(self, blocks):
-        data = np.bincount(self.scatter, weights=blocks[self.valid], minlength=self.nnz)
+    def part(self, block, values):
+        """The (nnz,) data of the sum of the elements in slice ``block`` (values (b, per) or
+        anything of that size)."""
+        a, b = block.start, block.stop
+        mine = self.valid[a * self.per:b * self.per]
+        return np.bincount(self.scatter[self.starts[a]:self.starts[b]],
+                           weights=np.ravel(values)[mine], minlength=self.nnz)
+
+    def matrix(self, data):
         return sp.csr_matrix((data, self.indices, self.indptr), shape=self.shape)
+
+
+#: Faces per block of the element loops: bounds the (block, 18, 18) temporaries, and the blocks
+#: are evaluated in parallel threads (numpy releases the GIL in its array loops).
+BLOCK_FACES = 8192
+#: Fewer faces than this are one block: handing work to a thread would cost more than it saves.
+MIN_SPLIT = 2048
+
+_pool, _pool_lock = None, threading.Lock()
+
+
+def _workers():
+    """Cores this process may run on (at most 4: the element loops are memory-bound beyond)."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, min(cores or 1, 4))
+
+
+def face_blocks(m, workers=None):
+    """Slices of ``range(m)`` the element loops run on: one per worker, more for big meshes."""
+    n = 1 if m < MIN_SPLIT else max(workers or _workers(), -(-m // BLOCK_FACES))
+    edges = np.linspace(0, m, n + 1).astype(np.int64)
+    return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
+
+
+def _map(fn, items):
+    """[fn(item) for item in items], in the process's shared thread pool when there are several."""
+    global _pool
+    items = list(items)
+    if len(items) == 1:
+        return [fn(items[0])]
+    with _pool_lock:
+        if _pool is None:
+            _pool = ThreadPoolExecutor(_workers(), thread_name_prefix="plastic-deform-shell")
+    return list(_pool.map(fn, items))
 
 
 def _psd_project(K):
@@ -182,7 +229,7 @@ class Shell:
                 self._gauge_elems.setdefault(int(t), []).append((int(slot), F))
         r = np.repeat(self.local_dof, 18, axis=1)
         c = np.tile(self.local_dof, (1, 18))
-        self.K_pattern = _Pattern(r.ravel(), c.ravel(), (dofs.n_free, dofs.n_free))
+        self.K_pattern = _Pattern(r.ravel(), c.ravel(), (dofs.n_free, dofs.n_free), 18 * 18)
         nb = np.where(self.neighbors >= 0, self.neighbors, -1)
         pcols = np.concatenate([6 * np.arange(m)[:, None] + np.arange(6)] +
                                [np.where(nb[:, e:e + 1] >= 0, 6 * nb[:, e:e + 1] + 3 + np.arange(3), -1)
@@ -190,8 +237,9 @@ class Shell:
         self.p_cols = pcols
         rb = np.repeat(self.local_dof, N_LOCAL, axis=1)
         cb = np.tile(pcols, (1, 18))
-        self.B_pattern = _Pattern(rb.ravel(), cb.ravel(), (dofs.n_free, 6 * m))
+        self.B_pattern = _Pattern(rb.ravel(), cb.ravel(), (dofs.n_free, 6 * m), 18 * N_LOCAL)
         self._II_slots = [stencil_slots(e) for e in range(3)]
+        self.blocks = face_blocks(m)
 
     def with_thickness(self, thickness):
         """This shell with thickness h (a new object sharing the rest shape, DoFs and patterns)."""
@@ -203,19 +251,22 @@ class Shell:
 
     # -- per-element pieces ------------------------------------------------------------------
 
-    def _rotate_local(self, arr, axes):
-        """Express local blocks touching gauge vertices in the y frame (x = F y)."""
+    def _rotate_local(self, arr, axes, block):
+        """Express local blocks (of the faces in slice ``block``) touching gauge vertices in the
+        y frame (x = F y)."""
         for t, slots in self._gauge_elems.items():
+            if not block.start <= t < block.stop:
+                continue
             for slot, F in slots:
                 sl = slice(3 * slot, 3 * slot + 3)
                 if 0 in axes:
-                    arr[t, sl] = F.T @ arr[t, sl]
+                    arr[t - block.start, sl] = F.T @ arr[t - block.start, sl]
                 if 1 in axes:
-                    arr[t, :, sl] = arr[t, :, sl] @ F
+                    arr[t - block.start, :, sl] = arr[t - block.start, :, sl] @ F
         return arr
 
     def _II_jacobian(self, second):
-        J = np.zeros((len(self.faces), 3, 18))
+        J = np.zeros((len(second.II), 3, 18))
         for e in range(3):
             J[:, e, self._II_slots[e]] = second.grad[:, e]
         return J
@@ -224,46 +275,61 @@ class Shell:
         return PlasticForms(self.rest, p, derivatives)
 
     def energy(self, x, plastic):
-        alpha, _ = first_form(x, self.faces)
-        second = SecondForm(x, self.faces, self.opposite)
-        return self.material.evaluate(alpha, second.II, plastic.abar, plastic.bbar, order=0).W.sum()
+        def block(b):
+            alpha, _ = first_form(x, self.faces[b])
+            II = mid_edge_scalars(x, self.faces[b], self.opposite[b])
+            return self.material.evaluate(alpha, II, plastic.abar[b], plastic.bbar[b], order=0).W.sum()
+        return sum(_map(block, self.blocks))
 
     def derivatives(self, x, plastic, hessian=True, project=False, mixed=False):
         """Energy, gradient, K (optionally PSD-projected per element) in the unknowns of
-        :class:`Dofs`, and B
-        (``mixed``; ``out["mixed"]()`` computes it afterwards from the same pieces)."""
-        alpha, Ja = first_form(x, self.faces)
-        second = SecondForm(x, self.faces, self.opposite)
-        mat = self.material.evaluate(alpha, second.II, plastic.abar, plastic.bbar, order=2 if hessian else 1)
-        m = len(self.faces)
-        JII = self._II_jacobian(second)
-        g = np.zeros((m, 18))
-        g[:, :9] = (mat.g_alpha[:, None, :] @ Ja)[:, 0]
-        g += (mat.g_II[:, None, :] @ JII)[:, 0]
-        out = {"energy": mat.W.sum()}
-        g = self._rotate_local(g[:, :, None], (0,))[:, :, 0]
-        out["gradient"] = self.dofs.reduce(np.bincount(
-            self.local_dof[self.local_dof >= 0], weights=g[self.local_dof >= 0], minlength=self.dofs.n_free))
-        if hessian:
-            K = np.zeros((m, 18, 18))
-            K[:, :9, :9] = np.swapaxes(Ja, 1, 2) @ (mat.H_alpha @ Ja) + first_form_hessian(mat.g_alpha)
-            K += np.swapaxes(JII, 1, 2) @ (mat.H_II @ JII) + second.hessian(mat.g_II)
-            if project:
-                K = _psd_project(K)
-            K = self._rotate_local(K, (0, 1))
-            out["K"] = self.dofs.reduce(self.K_pattern.assemble(K.reshape(m, -1).ravel()), both=True)
+        :class:`Dofs`, and B (``mixed``; ``out["mixed"]()`` computes it afterwards from the same
+        pieces). The faces are evaluated in :attr:`blocks`, in parallel."""
+        n_free = self.dofs.n_free
 
-        def mixed_derivative():
+        def block(b):
+            alpha, Ja = first_form(x, self.faces[b])
+            second = SecondForm(x, self.faces[b], self.opposite[b])
+            mat = self.material.evaluate(alpha, second.II, plastic.abar[b], plastic.bbar[b],
+                                         order=2 if hessian else 1)
+            JII = self._II_jacobian(second)
+            g = np.zeros((len(Ja), 18))
+            g[:, :9] = (mat.g_alpha[:, None, :] @ Ja)[:, 0]
+            g += (mat.g_II[:, None, :] @ JII)[:, 0]
+            g = self._rotate_local(g[:, :, None], (0,), b)[:, :, 0]
+            dof = self.local_dof[b]
+            grad = np.bincount(dof[dof >= 0], weights=g[dof >= 0], minlength=n_free)
+            K = None
+            if hessian:
+                K = np.zeros((len(Ja), 18, 18))
+                K[:, :9, :9] = np.swapaxes(Ja, 1, 2) @ (mat.H_alpha @ Ja) + first_form_hessian(mat.g_alpha)
+                K += np.swapaxes(JII, 1, 2) @ (mat.H_II @ JII) + second.hessian(mat.g_II)
+                if project:
+                    K = _psd_project(K)
+                K = self.K_pattern.part(b, self._rotate_local(K, (0, 1), b))
+            return mat.W.sum(), grad, K, (b, Ja, JII, mat)
+
+        parts = _map(block, self.blocks)
+        out = {"energy": sum(part[0] for part in parts),
+               "gradient": self.dofs.reduce(sum(part[1] for part in parts))}
+        if hessian:
+            out["K"] = self.dofs.reduce(self.K_pattern.matrix(sum(part[2] for part in parts)), both=True)
+
+        def mixed_block(pieces):
+            b, Ja, JII, mat = pieces
             dga_da, dgb_da, dgb_db = mat.mixed()
-            da = mat_to_sym(plastic.dabar)                     # (m, 15, 3)
-            db = mat_to_sym(plastic.dbbar)
-            dga = dga_da @ np.swapaxes(da, 1, 2)               # (m, 3, 15)
+            da = mat_to_sym(plastic.dabar[b])                  # (b, 15, 3)
+            db = mat_to_sym(plastic.dbbar[b])
+            dga = dga_da @ np.swapaxes(da, 1, 2)               # (b, 3, 15)
             dgb = dgb_da @ np.swapaxes(da, 1, 2) + dgb_db @ np.swapaxes(db, 1, 2)
-            Bl = np.zeros((m, 18, N_LOCAL))
+            Bl = np.zeros((len(Ja), 18, N_LOCAL))
             Bl[:, :9] = np.swapaxes(Ja, 1, 2) @ dga
             Bl += np.swapaxes(JII, 1, 2) @ dgb
-            Bl = self._rotate_local(Bl, (0,))
-            return self.dofs.reduce(self.B_pattern.assemble(Bl.reshape(m, -1).ravel())).tocsr()
+            return self.B_pattern.part(b, self._rotate_local(Bl, (0,), b))
+
+        def mixed_derivative():
+            data = sum(_map(mixed_block, [part[3] for part in parts]))
+            return self.dofs.reduce(self.B_pattern.matrix(data)).tocsr()
 
         if mixed:
             out["B"] = mixed_derivative()

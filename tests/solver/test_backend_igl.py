@@ -302,20 +302,24 @@ def _solve(case, backend, **kw):
     return solve(case.vertices, case.triangles, case.landmarks, case.targets, case.fixed, s)
 
 
-@pytest.mark.parametrize("name,iters", [("sphere", 3), ("squarespike", 2)])
-def test_same_deformation_on_both_paths(name, iters, monkeypatch):
+@pytest.mark.parametrize("name", ["sphere", "squarespike"])
+def test_same_deformation_on_both_paths(name, monkeypatch):
+    """The solved shapes agree. Compared where the solve ends: the LM step is an inexact CG
+    solve, and round-off can end one path's CG an iteration earlier than the other's, which
+    the following iterations correct."""
     from bench.cases import get_case
 
     monkeypatch.delenv(BACKEND_ENV, raising=False)  # "auto" here means the shipped default
     from bench.metrics import bbox_diagonal
 
     case = get_case(name)
-    ref = _solve(case, "python", max_iters=iters)
+    ref = _solve(case, "python")
+    assert ref.converged
     diag = bbox_diagonal(case.vertices)
     for backend in ("igl", "auto"):
-        r = _solve(case, backend, max_iters=iters)
+        r = _solve(case, backend)
         assert r.backend == get_backend(backend).name
-        assert len(r.iterations) == len(ref.iterations)
+        assert abs(len(r.iterations) - len(ref.iterations)) <= 1
         assert np.abs(r.vertices - ref.vertices).max() <= 1e-6 * diag, backend
 
 

@@ -158,7 +158,7 @@ def test_mode_falloff_and_protect_reach_the_solver(grid_case):
     v2, _ = read_mesh(out)
     rest = np.linalg.norm(c["v"][half] - c["v"][c["corner"]], axis=1)
     now = np.linalg.norm(v2[half] - v2[c["corner"]], axis=1)
-    np.testing.assert_allclose(now, rest, atol=2e-3)
+    np.testing.assert_allclose(now, rest, atol=3e-3)  # held by a bias, not frozen: 0.2% here
     assert v2[c["corner"], 2] > 0.05
 
 

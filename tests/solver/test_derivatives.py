@@ -7,7 +7,7 @@ import pytest
 from plastic_deform.solver.forms import SecondForm, first_form, first_form_hessian, stencil_slots
 from plastic_deform.solver.linalg import left_jacobian, rodrigues
 from plastic_deform.solver.plasticity import PlasticForms, RestGeometry, identity_plasticity
-from plastic_deform.solver.shell import Dofs, Shell
+from plastic_deform.solver.shell import BLOCK_FACES, Dofs, Shell, face_blocks
 
 from solver_meshes import grid, topology
 
@@ -146,3 +146,35 @@ def test_energy_gradient_hessian_and_mixed(mesh, plastic_p, gauge):
     np.testing.assert_allclose(central(gradient, zero), K, atol=1e-8, rtol=1e-5)
     force = lambda q: shell.derivatives(x, shell.forms(q.reshape(m, 6)), hessian=False)["gradient"]  # noqa: E731
     np.testing.assert_allclose(central(force, plastic_p.ravel()).T, B, atol=1e-8, rtol=1e-5)
+
+
+def test_blocks_of_faces_in_parallel_sum_to_the_one_block_result(mesh, plastic_p):
+    """The element loops run on blocks of faces in threads; any split gives the same energy,
+    gradient, K and B (with a rotated gauge frame, whose blocks are rotated block by block)."""
+    X, F, topo = mesh
+    n, m = len(X), len(F)
+    fixed = np.zeros((n, 3), bool)
+    fixed[0], fixed[5, 1:] = True, True
+    dofs = Dofs(n, fixed, {5: rodrigues(np.array([0.3, -0.2, 0.5]))})
+    x = X + 0.03 * np.random.default_rng(6).standard_normal(X.shape)
+    results = []
+    for split in ([0, m], [0, 5, 11, m], list(range(m + 1))):
+        shell = Shell(X, topo, dofs, thickness=0.05, poisson=0.3)
+        shell.blocks = [slice(a, b) for a, b in zip(split[:-1], split[1:])]
+        plastic = shell.forms(plastic_p, derivatives=True)
+        d = shell.derivatives(x, plastic, hessian=True, mixed=True)
+        results.append((shell.energy(x, plastic), d["energy"], d["gradient"], d["K"].toarray(),
+                        d["B"].toarray()))
+    for other in results[1:]:
+        for a, b in zip(results[0], other):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15)
+    assert results[0][0] == pytest.approx(results[0][1], rel=1e-12)  # energy alone = with derivatives
+
+
+def test_face_blocks_cover_the_faces_once_and_split_only_big_meshes():
+    assert face_blocks(100, workers=2) == [slice(0, 100)]
+    for m, workers in [(5000, 2), (50_000, 2), (9999, 3)]:
+        blocks = face_blocks(m, workers)
+        assert np.array_equal(np.concatenate([np.arange(m)[b] for b in blocks]), np.arange(m))
+        assert len(blocks) >= workers
+        assert max(b.stop - b.start for b in blocks) <= max(BLOCK_FACES, -(-m // workers))
