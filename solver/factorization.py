@@ -108,11 +108,11 @@ class _CholmodPattern:
         cols = np.repeat(np.arange(n), np.diff(K.indptr))
         self.lower = K.indices >= cols
 
-        def ints(a):  # cvxopt's 'i' is a C long: 32 bits on Windows
-            return matrix(a.tolist(), tc="i")
+        def ints(a):  # cvxopt's 'i' is a C long ("l"): 32 bits on Windows
+            return matrix(np.ascontiguousarray(a, dtype="l"), tc="i")
 
-        self.matrix = spmatrix(K.data[self.lower].tolist(), ints(K.indices[self.lower]),
-                               ints(cols[self.lower]), (n, n))
+        self.matrix = spmatrix(matrix(np.ascontiguousarray(K.data[self.lower], dtype=np.float64)),
+                               ints(K.indices[self.lower]), ints(cols[self.lower]), (n, n))
         self.perm = ints(pattern_piece("ordering", K, nested_dissection))
         self.lock = threading.Lock()  # self.matrix holds one matrix's values at a time
         self.spare = []

@@ -145,12 +145,14 @@ class _Pattern:
     def __init__(self, rows, cols, shape, per):
         valid = (rows >= 0) & (cols >= 0)
         key = rows[valid] * shape[1] + cols[valid]
-        uniq, self.scatter = np.unique(key, return_inverse=True)
+        uniq, scatter = np.unique(key, return_inverse=True)
+        index = np.int32 if len(uniq) < 2 ** 31 and max(shape) < 2 ** 31 else np.int64  # half the memory
+        self.scatter = scatter.astype(index)
         self.valid, self.per = valid, per
         self.starts = np.concatenate([[0], np.cumsum(valid.reshape(-1, per).sum(1))])
-        self.indices = (uniq % shape[1]).astype(np.int64)
+        self.indices = (uniq % shape[1]).astype(index)
         r = uniq // shape[1]
-        self.indptr = np.searchsorted(r, np.arange(shape[0] + 1)).astype(np.int64)
+        self.indptr = np.searchsorted(r, np.arange(shape[0] + 1)).astype(index)
         self.shape, self.nnz = shape, len(uniq)
 
     def part(self, block, values):
@@ -309,11 +311,11 @@ class Shell:
                 K = self.K_pattern.part(b, self._rotate_local(K, (0, 1), b))
             return mat.W.sum(), grad, K, (b, Ja, JII, mat)
 
-        parts = _map(block, self.blocks)
-        out = {"energy": sum(part[0] for part in parts),
-               "gradient": self.dofs.reduce(sum(part[1] for part in parts))}
+        energies, gradients, Ks, pieces = zip(*_map(block, self.blocks))
+        out = {"energy": sum(energies), "gradient": self.dofs.reduce(sum(gradients))}
         if hessian:
-            out["K"] = self.dofs.reduce(self.K_pattern.matrix(sum(part[2] for part in parts)), both=True)
+            out["K"] = self.dofs.reduce(self.K_pattern.matrix(sum(Ks)), both=True)
+        del gradients, Ks                 # mixed_derivative keeps only the pieces
 
         def mixed_block(pieces):
             b, Ja, JII, mat = pieces
@@ -328,7 +330,7 @@ class Shell:
             return self.B_pattern.part(b, self._rotate_local(Bl, (0,), b))
 
         def mixed_derivative():
-            data = sum(_map(mixed_block, [part[3] for part in parts]))
+            data = sum(_map(mixed_block, pieces))
             return self.dofs.reduce(self.B_pattern.matrix(data)).tocsr()
 
         if mixed:
