@@ -259,12 +259,13 @@ class Shell:
         for t, slots in self._gauge_elems.items():
             if not block.start <= t < block.stop:
                 continue
+            i = t - block.start
             for slot, F in slots:
                 sl = slice(3 * slot, 3 * slot + 3)
                 if 0 in axes:
-                    arr[t - block.start, sl] = F.T @ arr[t - block.start, sl]
+                    arr[i, sl] = F.T @ arr[i, sl]
                 if 1 in axes:
-                    arr[t - block.start, :, sl] = arr[t - block.start, :, sl] @ F
+                    arr[i, :, sl] = arr[i, :, sl] @ F
         return arr
 
     def _II_jacobian(self, second):
