@@ -8,7 +8,7 @@ the radius with the opposite pole anchored, it runs a cold solve in a solver pro
 (1% of the size each), each warm-started from the previous result in the same process, which
 keeps the set-up and factors (``solver.reuse``). Measured per drag: wall seconds from sending
 the request to receiving the result (what the artist waits for), iterations, Newton steps, and
-the solver's own timing breakdown. Targets (issue 7): 5k triangles <= 0.5 s, 20k <= 2 s.
+the solver's own timing breakdown. Targets (issue 17): 5k triangles <= 0.2 s, 20k <= 1 s.
 Writes ``live.json`` and ``live.md`` into ``--out``.
 """
 
@@ -29,7 +29,7 @@ from bench.run import machine_info  # noqa: E402
 from plastic_deform.solver import Settings  # noqa: E402
 from plastic_deform.solver.worker import Child  # noqa: E402
 
-TARGETS = {5120: 0.5, 20480: 2.0}  # triangles -> seconds (issue 7)
+TARGETS = {5120: 0.2, 20480: 1.0}  # triangles -> seconds (issue 17)
 
 
 def _solve(child, request):

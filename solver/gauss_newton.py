@@ -162,6 +162,7 @@ class GaussNewton:
         self.stage = None
         self.enter(first_stage(settings, problem.thickness_start, problem.thickness))
         self._implicit_cg = 0                 # CG products of the last implicit step
+        timings.count("discarded_newton", 0)  # Newton steps of trials thrown away (reported as 0 too)
 
     def _metric(self):
         """Plastic Laplacian L, bias weights D, LᵀL and the damping metric M."""
