@@ -8,6 +8,7 @@ from plastic_deform.solver import LandmarkError, Settings, solve
 from plastic_deform.solver.mesh import check_landmarks
 
 from solver_meshes import grid, icosphere
+from test_surface_landmarks import BAD_POINTS
 
 
 def pull_case():
@@ -86,15 +87,7 @@ def test_check_landmarks_returns_surface_anchor_rows():
     assert fx.tolist() == [0, 1] and A.shape == (0, 4)
 
 
-@pytest.mark.parametrize("anchor, why", [
-    ((7, (0.2, 0.3, 0.5)), "face index out of range 0..1"),
-    ((-1, (0.2, 0.3, 0.5)), "face index out of range"),
-    ((1, (0.2, 0.3, 0.6)), "not summing to 1"),
-    ((1, (1.2, -0.2, 0.0)), "negative barycentric"),
-    ((1, (np.nan, 0.5, 0.5)), "non-finite barycentric"),
-    ((1, (0.5, 0.5)), "must be a vertex index or"),
-    ((1.0, (0.2, 0.3, 0.5)), "face must be an integer"),
-])
+@pytest.mark.parametrize("anchor, why", BAD_POINTS)
 def test_bad_surface_anchors_are_refused_naming_the_anchor(anchor, why):
     X, F = grid(3, bump=0.0)[0], np.array([[0, 1, 4], [0, 4, 3]])
     X0, F0 = X.copy(), F.copy()

@@ -81,7 +81,9 @@ def test_check_landmarks_builds_barycentric_rows():
     assert W.nnz == 5                                      # the zero weights are not stored
 
 
-@pytest.mark.parametrize("point, why", [
+#: Bad surface points on the two faces [[0, 1, 4], [0, 4, 3]], with the message each gets (as a
+#: landmark here, as an anchor in test_surface_anchors.py).
+BAD_POINTS = [
     ((7, (0.2, 0.3, 0.5)), "face index out of range 0..1"),
     ((-1, (0.2, 0.3, 0.5)), "face index out of range"),
     ((1, (0.2, 0.3, 0.6)), "not summing to 1"),
@@ -90,7 +92,10 @@ def test_check_landmarks_builds_barycentric_rows():
     ((1, (0.5, 0.5)), "must be a vertex index or"),
     ((1.0, (0.2, 0.3, 0.5)), "face must be an integer"),
     ((1, ("a", 0.3, 0.5)), "must be 3 numbers"),
-])
+]
+
+
+@pytest.mark.parametrize("point, why", BAD_POINTS)
 def test_bad_surface_points_are_refused_naming_the_landmark(point, why):
     X, F = grid(3, bump=0.0)[0], np.array([[0, 1, 4], [0, 4, 3]])
     X0, F0 = X.copy(), F.copy()
