@@ -12,7 +12,7 @@ from plastic_deform.solver.backend import PythonBackend, cholmod_import_error, n
 
 def grid_laplacian(n):
     """5-point Laplacian + identity on an n x n grid (SPD), natural row-major numbering."""
-    T = sp.diags([-1, 2, -1], [-1, 0, 1], shape=(n, n))
+    T = sp.diags([-1.0, 2.0, -1.0], [-1, 0, 1], shape=(n, n))
     return (sp.kron(sp.identity(n), T) + sp.kron(T, sp.identity(n)) + sp.identity(n * n)).tocsc()
 
 
