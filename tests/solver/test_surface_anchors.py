@@ -2,13 +2,11 @@
 tie of docs/design.md §6 (one vertex per anchor eliminated by an affine change of variables)."""
 
 import numpy as np
-import pytest
 
-from plastic_deform.solver import LandmarkError, Settings, solve
+from plastic_deform.solver import Settings, solve
 from plastic_deform.solver.mesh import check_landmarks
 
 from solver_meshes import grid, icosphere
-from test_surface_landmarks import BAD_POINTS
 
 
 def pull_case():
@@ -85,19 +83,6 @@ def test_check_landmarks_returns_surface_anchor_rows():
     _, _, fx, _, A = check_landmarks(4, [3], np.zeros((1, 3)), fixed=[0, 1, (0, (0.5, 0.5, 0.0))],
                                      triangles=F)
     assert fx.tolist() == [0, 1] and A.shape == (0, 4)
-
-
-@pytest.mark.parametrize("anchor, why", BAD_POINTS)
-def test_bad_surface_anchors_are_refused_naming_the_anchor(anchor, why):
-    X, F = grid(3, bump=0.0)[0], np.array([[0, 1, 4], [0, 4, 3]])
-    X0, F0 = X.copy(), F.copy()
-    with pytest.raises(LandmarkError, match=why) as info:
-        solve(X, F, [4], np.zeros((1, 3)), fixed=[0, anchor])
-    assert info.value.elements["fixed"].tolist() == [1]
-    if "out of range" in why or "summing" in why:
-        assert "anchor #1 (face" in str(info.value)
-    np.testing.assert_array_equal(X, X0)
-    np.testing.assert_array_equal(F, F0)
 
 
 def test_with_symmetry_a_surface_anchor_gets_its_mirror_image():

@@ -82,7 +82,7 @@ def test_check_landmarks_builds_barycentric_rows():
 
 
 #: Bad surface points on the two faces [[0, 1, 4], [0, 4, 3]], with the message each gets (as a
-#: landmark here, as an anchor in test_surface_anchors.py).
+#: landmark and as an anchor).
 BAD_POINTS = [
     ((7, (0.2, 0.3, 0.5)), "face index out of range 0..1"),
     ((-1, (0.2, 0.3, 0.5)), "face index out of range"),
@@ -95,15 +95,17 @@ BAD_POINTS = [
 ]
 
 
+@pytest.mark.parametrize("role", ["landmarks", "fixed"])
 @pytest.mark.parametrize("point, why", BAD_POINTS)
-def test_bad_surface_points_are_refused_naming_the_landmark(point, why):
+def test_bad_surface_points_are_refused_naming_the_landmark_or_anchor(point, why, role):
     X, F = grid(3, bump=0.0)[0], np.array([[0, 1, 4], [0, 4, 3]])
     X0, F0 = X.copy(), F.copy()
+    landmarks, fixed = ([4, point], [0]) if role == "landmarks" else ([4], [0, point])
     with pytest.raises(LandmarkError, match=why) as info:
-        solve(X, F, [4, point], np.zeros((2, 3)), fixed=[0])
-    assert info.value.elements["landmarks"].tolist() == [1]
+        solve(X, F, landmarks, np.zeros((len(landmarks), 3)), fixed=fixed)
+    assert info.value.elements[role].tolist() == [1]
     if "out of range" in why or "summing" in why:
-        assert "#1 (face" in str(info.value)
+        assert ("#1 (face" if role == "landmarks" else "anchor #1 (face") in str(info.value)
     np.testing.assert_array_equal(X, X0)
     np.testing.assert_array_equal(F, F0)
 
