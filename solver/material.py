@@ -25,7 +25,7 @@ def _inner(G, basis):
 
 
 def _trace_weights(basis):
-    """W (16, 9) with W[(i, j, k, l), (c, d)] = (basis_c)_jk (basis_d)_li (see StVK._quadratic)."""
+    """W (16, 9) with W[(i, j, k, l), (c, d)] = (basis_c)_jk (basis_d)_li (see StVKFaces._quadratic)."""
     return np.einsum("cjk,dli->ijklcd", basis, basis).reshape(16, 9)
 
 

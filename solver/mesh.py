@@ -675,12 +675,11 @@ def check_landmarks(n_vertices, landmarks, targets, fixed=(), weights=None, refe
             + list_some([named(i) for i in out]),
             landmarks=out,
         )
+    n_tris = 0 if triangles is None else len(np.asarray(triangles).reshape(-1, 3))
     if not on_vertex.all():
-        tris = np.zeros((0, 3), np.int64) if triangles is None else np.asarray(triangles).reshape(-1, 3)
-        _check_surface_points(face, bary, on_vertex, len(tris), named)
+        _check_surface_points(face, bary, on_vertex, n_tris, named)
     if not a_on.all():
-        tris = np.zeros((0, 3), np.int64) if triangles is None else np.asarray(triangles).reshape(-1, 3)
-        _check_surface_points(af, ab, a_on, len(tris), lambda i: f"anchor #{i} (face {af[i]})",
+        _check_surface_points(af, ab, a_on, n_tris, lambda i: f"anchor #{i} (face {af[i]})",
                               "anchor", "fixed")
     out = np.flatnonzero((fx < 0) | (fx >= n))
     if out.size:

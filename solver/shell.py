@@ -177,7 +177,8 @@ _pool, _pool_lock = None, threading.Lock()
 
 
 def _workers():
-    """Cores this process may run on (at most 4: the element loops are memory-bound beyond)."""
+    """Cores this process may run on, at most 4: each worker holds one block's temporaries, and
+    more than 2 cores were not measured."""
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     return max(1, min(cores or 1, 4))
 

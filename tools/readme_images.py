@@ -38,9 +38,8 @@ def make(picture, out_dir=ROOT / "docs" / "images", size=320, samples=16, thread
     labels = {"rest": (f"{case.name}: rest", f"{case.n_vertices} V / {case.n_triangles} F"),
               "ours": ("ours", f"lm {result.landmark_error_diag100:.3g}")}
     shapes = {"rest": case.vertices, "ours": np.asarray(result.vertices)}
-    out = render_case(case, shapes, Path(out_dir) / f"{picture}.png", labels, size=size,
-                      samples=samples, threads=threads, view=view)
-    return out
+    return render_case(case, shapes, Path(out_dir) / f"{picture}.png", labels, size=size,
+                       samples=samples, threads=threads, view=view)
 
 
 def main(argv=None):
