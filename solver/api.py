@@ -22,7 +22,7 @@ from .mesh import check_geometry, check_landmarks
 from .plasticity import identity_plasticity
 from .reuse import Reuse, fingerprint
 from .shell import Dofs, Shell, Tie
-from .symmetry import AXES, mirror_map, mirrored_landmarks
+from .symmetry import AXES, mirror_gauge, mirror_map, mirrored_landmarks
 
 
 #: What each mode sets where the settings leave it None: the starting bias β and the weight of
@@ -225,7 +225,7 @@ class NormalizedProblem:
         held_points, held_comp = A @ X, topology.vertex_component[A.indices[A.indptr[:-1]]]
         tied = np.zeros(n, bool)
         tied[A.indices] = True
-        loose = []
+        loose, parts = [], []
         for c in range(topology.n_components):
             verts = np.flatnonzero(topology.vertex_component == c)
             anchors = np.vstack([X[verts[is_anchor[verts]]], held_points[held_comp == c]])
@@ -235,15 +235,30 @@ class NormalizedProblem:
                     loose.append(c)
                 fixed_mask[verts] = True
                 continue
-            pins, rigid = rigid_gauge(X, verts, anchors, tied)
+            parts.append((c, verts, anchors, mine))
+        # With a mirror, solve for the symmetric displacements only (half the unknowns, half the
+        # elements) where every part's gauge allows it; otherwise the whole mesh, projected.
+        gauges, why = None, None
+        if mirror is not None:
+            gauges = [mirror_gauge(mirror, X, verts, anchors) for _, verts, anchors, _ in parts]
+            why = ("surface anchors" if A.shape[0] else
+                   "held vertices that are not mirror images"
+                   if not np.array_equal(fixed_mask, fixed_mask[mirror.vertices]) else
+                   "a part without anchors that hold it" if any(g is None for g in gauges) else None)
+            messages.append(f"solved on the whole mesh ({why})" if why else "solved on one mirror half")
+            gauges = None if why else gauges
+        self.halved = gauges is not None
+        if gauges is None:
+            gauges = [rigid_gauge(X, verts, anchors, tied) for _, verts, anchors, _ in parts]
+        for (c, verts, anchors, mine), (pins, rigid) in zip(parts, gauges):
             for v, (F, axes) in pins.items():
                 frames[int(v)] = F
                 fixed_mask[v] |= axes
             if rigid is not None:
                 self.landmark_group[mine] = len(self.rigid)
                 self.rigid.append(rigid)
-                free = ("collinear anchors" if rigid.rotation_basis.shape[1] == 1 else
-                        "one anchor" if len(anchors) else "no anchor")
+                free = ("no anchor" if not len(anchors) else
+                        "one anchor" if np.ptp(anchors, axis=0).max() <= 1e-9 else "collinear anchors")
                 messages.append(f"part {c} has {free}: its placement is solved as a rigid motion")
         self.n_rigid = sum(g.size for g in self.rigid)
         solved = set(range(topology.n_components)) - set(loose)
@@ -269,14 +284,18 @@ class NormalizedProblem:
         if self.thickness > settings.thickness:
             messages.append(f"shell thickness raised to {self.thickness:.4g} of the size "
                             f"({settings.thickness_floor} mean edge lengths) for this coarse mesh")
-        gauges = sorted(frames)
+        gauged = sorted(frames)
         self.shell_key = fingerprint(X, topology.faces, topology.opposite, fixed_mask,
-                                     np.array(gauges, int), np.array([frames[v] for v in gauges]),
-                                     settings.poisson, A.indptr, A.indices, A.data)
+                                     np.array(gauged, int), np.array([frames[v] for v in gauged]),
+                                     settings.poisson, A.indptr, A.indices, A.data, self.halved)
 
         def build():
+            if self.halved:
+                dofs = Dofs(n, fixed_mask, frames, mirror=(mirror.vertices, mirror.reflection()))
+                return dofs, Shell(X, topology, dofs, self.thickness_start, settings.poisson,
+                                   *mirror.elements(), mirror.plastic_projection())
             untied = fixed_mask.any(axis=1)
-            untied[gauges] = True                # pivots are whole, unrotated vertices
+            untied[gauged] = True                # pivots are whole, unrotated vertices
             dofs = Dofs(n, fixed_mask, frames, Tie(A, X, ~untied) if A.shape[0] else None)
             return dofs, Shell(X, topology, dofs, self.thickness_start, settings.poisson)
 

@@ -67,9 +67,11 @@ class Dofs:
     with the coordinates in ``fixed`` (boolean (n, 3), in the y frame) eliminated and, with a
     :class:`Tie`, the pivots' coordinates too: the free y (``n_free``, where the shell assembles)
     are ``P z`` of the unknowns z, ``P`` (n_free, n_free − 3 r) the identity on the others and
-    the rows of ``Tie.M`` on the pivots. ``P`` is None without surface anchors."""
+    the rows of ``Tie.M`` on the pivots. With a ``mirror`` ``(partner (n,), R (3, 3))`` instead,
+    z holds the mirror-symmetric displacements only (:meth:`_mirror_map`). ``P`` is None when
+    z is the free y."""
 
-    def __init__(self, n, fixed, frames=None, tie=None):
+    def __init__(self, n, fixed, frames=None, tie=None, mirror=None):
         self.n = n
         self.frames = frames or {}
         self.fixed = np.asarray(fixed, bool).reshape(n, 3)
@@ -79,7 +81,11 @@ class Dofs:
         self.n_free = int(free.sum())
         self.free = np.flatnonzero(free)
         self.tie, self.P = tie, None
-        if tie is not None and len(tie.pivots):
+        if mirror is not None:
+            if tie is not None:
+                raise ValueError("a mirror reduction and surface anchors do not combine")
+            self.P = self._mirror_map(*mirror)
+        elif tie is not None and len(tie.pivots):
             pivot = self.index[3 * tie.pivots[:, None] + np.arange(3)].ravel()   # (i, axis) order
             keep = np.setdiff1d(np.arange(self.n_free), pivot)
             S = sp.csr_matrix((np.ones(len(keep)), (keep, np.arange(len(keep)))),
@@ -88,6 +94,52 @@ class Dofs:
             tied = (sp.kron(tie.M[:, partners], sp.eye(3)) @ self._x_rows(partners) @ S).tocoo()
             self.P = (S + sp.csr_matrix((tied.data, (pivot[tied.row], tied.col)),
                                         shape=S.shape)).tocsr()
+
+    def _mirror_map(self, partner, R):
+        """P (n_free, z) onto the displacements with ``dx_π(v) = R dx_v``: the unknowns are the
+        free y of each pair's first vertex (v < π(v)) and of the plane's vertices (π(v) = v); in y
+        coordinates ``dy_π(v) = T_v dy_v`` with ``T_v = F_π(v)ᵀ R F_v``. A plane vertex keeps the
+        y coordinates its T leaves unchanged (T diagonal ±1 there: off the plane's normal). Raises
+        ValueError where ``fixed`` or the frames are not mirror-closed."""
+        n = self.n
+        T = np.broadcast_to(R, (n, 3, 3)).copy()
+        for v in set(self.frames) | set(partner[list(self.frames)].tolist()):
+            T[v] = self.frames.get(int(partner[v]), np.eye(3)).T @ R @ self.frames.get(int(v), np.eye(3))
+        plane = np.flatnonzero(partner == np.arange(n))
+        diagonal = np.einsum("vii->vi", T[plane])
+        if not np.allclose(T[plane], diagonal[:, :, None] * np.eye(3), atol=1e-12):
+            raise ValueError("a gauge frame on the mirror plane does not fit the mirror")
+        own = np.full(3 * n, -1)
+        v, b = np.divmod(self.free, 3)
+        first = (v < partner[v]) | ((v == partner[v]) & (T[v, b, b] > 0))
+        own[self.free[first]] = np.arange(first.sum())
+        rows, cols, vals = [self.index[self.free[first]]], [np.arange(first.sum())], [np.ones(first.sum())]
+        image = np.flatnonzero(np.arange(n) > partner)
+        for bi in range(3):
+            for c in range(3):
+                t = T[partner[image], bi, c]                    # dy_v = T_π(v) dy_π(v)
+                on = np.abs(t) > 1e-12
+                r, j = self.index[3 * image[on] + bi], own[3 * partner[image[on]] + c]
+                if ((r >= 0) != (j >= 0)).any():
+                    raise ValueError("the fixed coordinates are not mirror-closed")
+                rows.append(r[r >= 0]), cols.append(j[r >= 0]), vals.append(t[on][r >= 0])
+        rows, cols, vals = (np.concatenate(a) for a in (rows, cols, vals))
+        return sp.csr_matrix((vals, (rows, cols)), shape=(self.n_free, int(first.sum())))
+
+    @property
+    def n_unknowns(self):
+        return self.n_free if self.P is None else self.P.shape[1]
+
+    def selection(self):
+        """``(unknown (n_free,), sign (n_free,))`` when each free y is ± one unknown or none
+        (−1, 0) – a mirror reduction without general frames –, so an assembly can scatter into
+        the unknowns directly; None otherwise."""
+        if self.P is None or np.diff(self.P.indptr).max(initial=0) > 1:
+            return None
+        P = self.P.tocoo()
+        unknown, sign = np.full(self.n_free, -1), np.zeros(self.n_free)
+        unknown[P.row], sign[P.row] = P.col, P.data
+        return unknown, sign
 
     def reduce(self, a, both=False):
         """``Pᵀ a`` (a gradient or the rows of B), ``Pᵀ a P`` with ``both`` (K)."""
@@ -116,7 +168,7 @@ class Dofs:
 
     def constrain(self, x):
         """x (n, 3) with the surface anchors at rest (:meth:`Tie.project`); x itself without."""
-        return x if self.P is None else self.tie.project(x)
+        return x if self.P is None or self.tie is None else self.tie.project(x)
 
     def x_to_free_rows(self, vertices):
         """Sparse (3k, number of unknowns) map from the unknowns to the x coordinates of
@@ -209,9 +261,16 @@ def _psd_project(K):
 
 
 class Shell:
-    """The elastic shell on a fixed topology with rest shape X, thickness h and Poisson ratio ν."""
+    """The elastic shell on a fixed topology with rest shape X, thickness h and Poisson ratio ν.
 
-    def __init__(self, X, topology, dofs, thickness, poisson):
+    ``elements`` (e,) and ``weights`` (e,): the faces whose energies are summed, with their
+    weights (default: every face, once). A mirror-symmetric solve sums each mirror pair once,
+    twice over (:meth:`~.symmetry.Mirror.elements`): on symmetric x and p that is the energy, and
+    its derivatives along the symmetric displacements (``dofs``) are exact; ``plastic_map``
+    (6m, 6m), the projection onto the symmetric plastic states, makes B's exact too."""
+
+    def __init__(self, X, topology, dofs, thickness, poisson, elements=None, weights=None,
+                 plastic_map=None):
         self.faces = topology.faces
         self.opposite = topology.opposite
         self.neighbors = topology.neighbors
@@ -220,10 +279,22 @@ class Shell:
         self.poisson = poisson
         self.thickness, self.material = thickness, StVK(thickness, poisson)
         m = len(self.faces)
-        stencil = np.concatenate([self.faces, self.opposite], axis=1)       # (m, 6), -1 missing
+        self.elements = np.arange(m) if elements is None else np.asarray(elements, np.int64)
+        self.weights = None if weights is None else np.asarray(weights, np.float64)
+        self.plastic_map = plastic_map
+        e = self.elements
+        stencil = np.concatenate([self.faces[e], self.opposite[e]], axis=1)  # (e, 6), -1 missing
         coord = np.where(stencil[:, :, None] >= 0, 3 * stencil[:, :, None] + np.arange(3), -1)
-        coord = coord.reshape(m, 18)
+        coord = coord.reshape(len(e), 18)
         self.local_dof = np.where(coord >= 0, dofs.index[np.maximum(coord, 0)], -1)
+        # A signed selection of the free y (mirror) is folded into the scatter: no Pᵀ K P.
+        selection, self.local_sign, n = dofs.selection(), None, dofs.n_free
+        if selection is not None:
+            unknown, sign = selection
+            self.local_sign = np.where(self.local_dof >= 0, sign[self.local_dof], 0.0)
+            self.local_dof = np.where(self.local_dof >= 0, unknown[self.local_dof], -1)
+            n = dofs.n_unknowns
+        self.n_rows = n
         self.stencil = stencil
         # Elements touching a gauge vertex get their local blocks rotated into the y frame.
         self._gauge_elems = {}
@@ -232,17 +303,48 @@ class Shell:
                 self._gauge_elems.setdefault(int(t), []).append((int(slot), F))
         r = np.repeat(self.local_dof, 18, axis=1)
         c = np.tile(self.local_dof, (1, 18))
-        self.K_pattern = _Pattern(r.ravel(), c.ravel(), (dofs.n_free, dofs.n_free), 18 * 18)
-        nb = np.where(self.neighbors >= 0, self.neighbors, -1)
-        pcols = np.concatenate([6 * np.arange(m)[:, None] + np.arange(6)] +
-                               [np.where(nb[:, e:e + 1] >= 0, 6 * nb[:, e:e + 1] + 3 + np.arange(3), -1)
-                                for e in range(3)], axis=1)                # (m, 15)
+        self.K_pattern = _Pattern(r.ravel(), c.ravel(), (n, n), 18 * 18)
+        nb = self.neighbors[e]
+        pcols = np.concatenate([6 * e[:, None] + np.arange(6)] +
+                               [np.where(nb[:, k:k + 1] >= 0, 6 * nb[:, k:k + 1] + 3 + np.arange(3), -1)
+                                for k in range(3)], axis=1)                # (e, 15)
         self.p_cols = pcols
         rb = np.repeat(self.local_dof, N_LOCAL, axis=1)
         cb = np.tile(pcols, (1, 18))
-        self.B_pattern = _Pattern(rb.ravel(), cb.ravel(), (dofs.n_free, 6 * m), 18 * N_LOCAL)
-        self._II_slots = [stencil_slots(e) for e in range(3)]
-        self.blocks = face_blocks(m)
+        self.B_pattern = _Pattern(rb.ravel(), cb.ravel(), (n, 6 * m), 18 * N_LOCAL)
+        self._II_slots = [stencil_slots(k) for k in range(3)]
+        self.blocks = face_blocks(len(e))
+        self._every_face = elements is None
+
+    def _faces_of(self, block):
+        """The faces of the elements in slice ``block`` (the slice itself while the elements
+        are every face: views, not copies)."""
+        return block if self._every_face else self.elements[block]
+
+    def _weighted(self, arr, block):
+        """Per-element values (b, ...) times the elements' weights."""
+        if self.weights is None:
+            return arr
+        w = self.weights[block]
+        return arr * w.reshape((-1,) + (1,) * (arr.ndim - 1))
+
+    def _to_unknowns(self, a, both=False):
+        """An assembled gradient, B (or K, ``both``) in the unknowns: ``Dofs.reduce``, unless the
+        selection is folded into the scatter and it is there already."""
+        return a if self.local_sign is not None else self.dofs.reduce(a, both)
+
+    def _local(self, arr, axes, block):
+        """Local blocks (b, 18, k) of the elements in slice ``block`` in the unknowns: rotated
+        into the gauge frames, signed by the selection (``axes`` of the 18 DoFs: 0, 1) and
+        weighted."""
+        arr = self._rotate_local(arr, axes, block)
+        if self.local_sign is not None:
+            sign = self.local_sign[block]
+            if 0 in axes:
+                arr = arr * sign[:, :, None]
+            if 1 in axes:
+                arr = arr * sign[:, None, :]
+        return self._weighted(arr, block)
 
     def with_thickness(self, thickness):
         """This shell with thickness h (a new object sharing the rest shape, DoFs and patterns)."""
@@ -255,8 +357,8 @@ class Shell:
     # -- per-element pieces ------------------------------------------------------------------
 
     def _rotate_local(self, arr, axes, block):
-        """Express local blocks (of the faces in slice ``block``) touching gauge vertices in the
-        y frame (x = F y)."""
+        """Express local blocks (of the elements in slice ``block``) touching gauge vertices in
+        the y frame (x = F y)."""
         for t, slots in self._gauge_elems.items():
             if not block.start <= t < block.stop:
                 continue
@@ -280,29 +382,32 @@ class Shell:
 
     def energy(self, x, plastic):
         def block(b):
-            alpha, _ = first_form(x, self.faces[b])
-            II = mid_edge_scalars(x, self.faces[b], self.opposite[b])
-            return self.material.evaluate(alpha, II, plastic.abar[b], plastic.bbar[b], order=0).W.sum()
+            f = self._faces_of(b)
+            alpha, _ = first_form(x, self.faces[f])
+            II = mid_edge_scalars(x, self.faces[f], self.opposite[f])
+            W = self.material.evaluate(alpha, II, plastic.abar[f], plastic.bbar[f], order=0).W
+            return self._weighted(W, b).sum()
         return sum(_map(block, self.blocks))
 
     def derivatives(self, x, plastic, hessian=True, project=False, mixed=False):
         """Energy, gradient, K (optionally PSD-projected per element) in the unknowns of
         :class:`Dofs`, and B (``mixed``; ``out["mixed"]()`` computes it afterwards from the same
         pieces). The faces are evaluated in :attr:`blocks`, in parallel."""
-        n_free = self.dofs.n_free
+        n_rows, reduce = self.n_rows, self._to_unknowns
 
         def block(b):
-            alpha, Ja = first_form(x, self.faces[b])
-            second = SecondForm(x, self.faces[b], self.opposite[b])
-            mat = self.material.evaluate(alpha, second.II, plastic.abar[b], plastic.bbar[b],
+            f = self._faces_of(b)
+            alpha, Ja = first_form(x, self.faces[f])
+            second = SecondForm(x, self.faces[f], self.opposite[f])
+            mat = self.material.evaluate(alpha, second.II, plastic.abar[f], plastic.bbar[f],
                                          order=2 if hessian else 1)
             JII = self._II_jacobian(second)
             g = np.zeros((len(Ja), 18))
             g[:, :9] = (mat.g_alpha[:, None, :] @ Ja)[:, 0]
             g += (mat.g_II[:, None, :] @ JII)[:, 0]
-            g = self._rotate_local(g[:, :, None], (0,), b)[:, :, 0]
+            g = self._local(g[:, :, None], (0,), b)[:, :, 0]
             dof = self.local_dof[b]
-            grad = np.bincount(dof[dof >= 0], weights=g[dof >= 0], minlength=n_free)
+            grad = np.bincount(dof[dof >= 0], weights=g[dof >= 0], minlength=n_rows)
             K = None
             if hessian:
                 K = np.zeros((len(Ja), 18, 18))
@@ -310,30 +415,31 @@ class Shell:
                 K += np.swapaxes(JII, 1, 2) @ (mat.H_II @ JII) + second.hessian(mat.g_II)
                 if project:
                     K = _psd_project(K)
-                K = self.K_pattern.part(b, self._rotate_local(K, (0, 1), b))
-            return mat.W.sum(), grad, K, (b, Ja, JII, mat)
+                K = self.K_pattern.part(b, self._local(K, (0, 1), b))
+            return self._weighted(mat.W, b).sum(), grad, K, (b, f, Ja, JII, mat)
 
         energies, gradients, Ks, pieces = zip(*_map(block, self.blocks))
-        out = {"energy": sum(energies), "gradient": self.dofs.reduce(sum(gradients))}
+        out = {"energy": sum(energies), "gradient": reduce(sum(gradients))}
         if hessian:
-            out["K"] = self.dofs.reduce(self.K_pattern.matrix(sum(Ks)), both=True)
+            out["K"] = reduce(self.K_pattern.matrix(sum(Ks)), both=True)
         del gradients, Ks                 # mixed_derivative keeps only the pieces
 
         def mixed_block(pieces):
-            b, Ja, JII, mat = pieces
+            b, f, Ja, JII, mat = pieces
             dga_da, dgb_da, dgb_db = mat.mixed()
-            da = mat_to_sym(plastic.dabar[b])                  # (b, 15, 3)
-            db = mat_to_sym(plastic.dbbar[b])
+            da = mat_to_sym(plastic.dabar[f])                  # (b, 15, 3)
+            db = mat_to_sym(plastic.dbbar[f])
             dga = dga_da @ np.swapaxes(da, 1, 2)               # (b, 3, 15)
             dgb = dgb_da @ np.swapaxes(da, 1, 2) + dgb_db @ np.swapaxes(db, 1, 2)
             Bl = np.zeros((len(Ja), 18, N_LOCAL))
             Bl[:, :9] = np.swapaxes(Ja, 1, 2) @ dga
             Bl += np.swapaxes(JII, 1, 2) @ dgb
-            return self.B_pattern.part(b, self._rotate_local(Bl, (0,), b))
+            return self.B_pattern.part(b, self._local(Bl, (0,), b))
 
         def mixed_derivative():
             data = sum(_map(mixed_block, pieces))
-            return self.dofs.reduce(self.B_pattern.matrix(data)).tocsr()
+            B = reduce(self.B_pattern.matrix(data))
+            return (B if self.plastic_map is None else B @ self.plastic_map).tocsr()
 
         if mixed:
             out["B"] = mixed_derivative()

@@ -18,8 +18,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .equilibrium import Rigid
 from .errors import LandmarkError, MeshError, list_some
 from .forms import SYM_BASIS, orthonormal_frames
+from .linalg import normalize
 
 AXES = {"x": 0, "y": 1, "z": 2}
 TOLERANCE = 1e-5   # largest distance of a reflected vertex from its partner (fraction of the diagonal)
@@ -61,6 +63,32 @@ class Mirror:
     def symmetric_positions(self, x):
         """(x + mirror(x)) / 2."""
         return 0.5 * (x + self.positions(x))
+
+    def reflection(self):
+        """R (3, 3): the reflection's linear part."""
+        return np.diag(-self.rotation)
+
+    def elements(self):
+        """(faces (e,), weights (e,)): one face of each mirror pair, weight 2, and the faces that
+        are their own image, weight 1. On symmetric x and p their weighted energies sum to E."""
+        t = np.arange(len(self.faces))
+        keep = t <= self.faces
+        return t[keep], np.where(self.faces[keep] == t[keep], 1.0, 2.0)
+
+    def plastic_projection(self):
+        """(I + S) / 2 (6m, 6m) csr: p onto the nearest mirror-symmetric state (:meth:`plastic`
+        as a matrix)."""
+        import scipy.sparse as sp
+
+        m = len(self.faces)
+        i, j = np.meshgrid(np.arange(3), np.arange(3), indexing="ij")
+        rows = np.concatenate([(6 * self.faces[:, None, None] + i).ravel(),
+                               (6 * self.faces[:, None] + 3 + np.arange(3)).ravel()])
+        cols = np.concatenate([(6 * np.arange(m)[:, None, None] + j).ravel(),
+                               (6 * np.arange(m)[:, None] + 3 + np.arange(3)).ravel()])
+        vals = np.concatenate([self.stretch.ravel(), np.tile(self.rotation, m)])
+        S = sp.csr_matrix((vals, (rows, cols)), shape=(6 * m, 6 * m))
+        return (0.5 * (sp.identity(6 * m, format="csr") + S)).tocsr()
 
 
 def _partners(X, a):
@@ -161,3 +189,47 @@ def mirrored_landmarks(mirror, W, targets, weights, diag):
     add = np.flatnonzero(mate < 0)
     return (sp.vstack([W, images[add]]).tocsr(), np.concatenate([targets, reflected[add]]),
             np.concatenate([weights, np.asarray(weights)[add]]))
+
+
+def mirror_gauge(mirror, X, vertices, anchors, tol=1e-6):
+    """Gauge pins and rigid DoFs of one part in a solve on the mirror-symmetric displacements
+    (:class:`~.shell.Dofs` with a mirror), like :func:`~.equilibrium.rigid_gauge`, or None where
+    this is not handled (the solve then runs on the whole mesh). Symmetric displacements leave
+    only the rigid motions that commute with the mirror free: translations along the plane and
+    rotations about its normal n. A part that is its own mirror image is pinned by anchors not on
+    one line, or on a line in the plane (the spin about such a line is not symmetric); one
+    anchor, or anchors on a line along n, leave the rotation about n free: the plane vertex
+    farthest from that axis is held along its circle, and the rotation is a rigid DoF. A part
+    whose image is another part needs anchors not on one line. Returns ``(pins, rigid)``."""
+    P = X[vertices]
+    scale = np.ptp(P, axis=0).max() or 1.0
+    A = np.asarray(anchors, dtype=np.float64).reshape(-1, 3)
+    rank = 0
+    if len(A):
+        sv = np.linalg.svd(A - A.mean(0), compute_uv=False)
+        rank = 1 + int((sv > tol * scale).sum())
+    if rank >= 3:
+        return {}, None
+    own_image = mirror.vertices[vertices[0]] in set(vertices.tolist())
+    if not own_image or rank == 0:
+        return None
+    n = np.zeros(3)
+    n[mirror.axis] = 1.0
+    o = A[0]
+    if rank == 2:
+        d = normalize((A - A.mean(0))[np.argmax(np.linalg.norm(A - A.mean(0), axis=1))])
+        if abs(d @ n) < tol:
+            return {}, None
+        if abs(abs(d @ n) - 1.0) > tol:
+            return None
+    plane = vertices[mirror.vertices[vertices] == vertices]
+    off = X[plane] - o
+    off -= np.outer(off @ n, n)
+    reach = np.linalg.norm(off, axis=1)
+    if not len(plane) or reach.max() <= tol * scale:
+        return None
+    c = int(np.argmax(reach))
+    t = normalize(np.cross(n, off[c]))
+    frame = np.stack([n, t, np.cross(n, t)], axis=1)
+    return ({int(plane[c]): (frame, np.array([False, True, False]))},
+            Rigid(vertices, o.copy(), n[:, None], np.zeros((3, 0))))

@@ -6,6 +6,7 @@ import pytest
 
 from plastic_deform.solver import Settings, solve
 from plastic_deform.solver.errors import LandmarkError, MeshError
+from plastic_deform.solver.linalg import rodrigues
 from plastic_deform.solver.plasticity import identity_plasticity
 from plastic_deform.solver.shell import Dofs, Shell
 from plastic_deform.solver.symmetry import mirror_map, mirrored_landmarks
@@ -160,3 +161,91 @@ def test_mirror_fan_splits_mirror_quads_into_mirror_triangles():
     assert (mirror.faces[mirror.faces] == np.arange(len(tris))).all()
     for t, f in enumerate(tris):                                       # each triangle in its quad
         assert set(f) <= set(quads[owner[t]])
+
+
+def _half_and_whole(frames=None, axis="x", seed=4):
+    """The half shell of a mirror-symmetric solve and the whole one on an icosphere, at a random
+    symmetric (x, p), with two mirrored vertices held."""
+    rng = np.random.default_rng(seed)
+    X, F = icosphere(2)
+    mirror = mirror_map(X, F, axis)
+    n = len(X)
+    held = np.zeros((n, 3), bool)
+    held[[0, mirror.vertices[0]]] = True
+    p = mirror.symmetric_plastic(_random_state(len(F), rng))
+    x = mirror.symmetric_positions(X + 0.05 * rng.standard_normal(X.shape))
+    topo = topology(F, n)
+    whole = Shell(X, topo, Dofs(n, held, frames), 0.05, 0.3)
+    dofs = Dofs(n, held, frames, mirror=(mirror.vertices, mirror.reflection()))
+    half = Shell(X, topo, dofs, 0.05, 0.3, *mirror.elements(), mirror.plastic_projection())
+    return mirror, whole, half, x, whole.forms(p, derivatives=True)
+
+
+@pytest.mark.parametrize("frames", ["none", "selection", "general"])
+def test_the_half_shell_has_the_whole_derivatives_along_symmetric_displacements(frames):
+    """One face of each mirror pair, weight 2: E, Pᵀ g, Pᵀ K P and Pᵀ B Π of the whole shell, and
+    its own gradient is the finite difference of its energy along the symmetric displacements.
+    Frames: gauge frames (a) that keep P a signed selection, folded into the assembly, (b) that
+    do not (P applied after it)."""
+    X, F = icosphere(2)
+    mirror = mirror_map(X, F, "x")
+    Q = rodrigues(np.array([0.3, -0.2, 0.5]))
+    v = int(np.flatnonzero(mirror.vertices > np.arange(len(X)))[3])
+    R = mirror.reflection()
+    chosen = {"none": None, "selection": {v: Q, int(mirror.vertices[v]): R @ Q @ R},
+              "general": {v: Q}}[frames]
+    mirror, whole, half, x, plastic = _half_and_whole(chosen)
+    assert (half.dofs.selection() is None) == (frames == "general")
+    a, b = whole.derivatives(x, plastic, mixed=True), half.derivatives(x, plastic, mixed=True)
+    P = half.dofs.P
+    assert half.energy(x, plastic) == pytest.approx(whole.energy(x, plastic), rel=1e-12)
+    assert b["energy"] == pytest.approx(a["energy"], rel=1e-12)
+    np.testing.assert_allclose(b["gradient"], P.T @ a["gradient"], atol=1e-13)
+    np.testing.assert_allclose(b["K"].toarray(), (P.T @ a["K"] @ P).toarray(), atol=1e-12)
+    np.testing.assert_allclose(b["B"].toarray(), (P.T @ a["B"] @ mirror.plastic_projection()).toarray(),
+                               atol=1e-12)
+    assert P.shape[1] < 0.55 * P.shape[0]                       # about half the unknowns
+    dz = np.random.default_rng(5).standard_normal(P.shape[1])
+    h = 1e-6
+    e = [half.energy(half.dofs.add(x, dz, s), plastic) for s in (h, -h)]
+    assert (e[0] - e[1]) / (2 * h) == pytest.approx(b["gradient"] @ dz, rel=1e-6)
+    moved = half.dofs.add(x, dz, 0.01)
+    np.testing.assert_allclose(moved, mirror.positions(moved), atol=1e-12)   # stays symmetric
+
+
+def test_a_frame_that_breaks_the_mirror_is_refused():
+    X, F = icosphere(2)
+    mirror = mirror_map(X, F, "x")
+    plane = int(np.flatnonzero(mirror.vertices == np.arange(len(X)))[0])
+    with pytest.raises(ValueError, match="does not fit the mirror"):
+        Dofs(len(X), np.zeros((len(X), 3), bool), {plane: rodrigues(np.array([0.2, 0.4, 0.1]))},
+             mirror=(mirror.vertices, mirror.reflection()))
+    held = np.zeros((len(X), 3), bool)
+    held[int(np.flatnonzero(mirror.vertices > np.arange(len(X)))[0])] = True   # its partner is not
+    with pytest.raises(ValueError, match="not mirror-closed"):
+        Dofs(len(X), held, mirror=(mirror.vertices, mirror.reflection()))
+
+
+@pytest.mark.parametrize("anchors", ["one", "line in the plane", "three"])
+def test_the_half_solve_is_the_whole_symmetric_solve(anchors, monkeypatch):
+    """The solve on one mirror half (the symmetric displacements, half the elements) ends where
+    the symmetric solve on the whole mesh does, for each gauge it handles: one anchor (the
+    rotation about the plane's normal stays a rigid DoF), anchors on a line in the plane (the
+    mirror pins the spin about it), anchors that pin every motion."""
+    from plastic_deform.solver import api
+
+    X, F, lm, tg, fixed = _sphere_pull()
+    back = int(np.argmax(X[:, 1]))
+    fixed = {"one": fixed, "line in the plane": np.r_[fixed, back],
+             "three": np.r_[fixed, back, int(np.argmax(X[:, 0] - X[:, 2]))]}[anchors]
+    s = Settings(symmetry="x", max_iters=6)
+    half = solve(X, F, lm, tg, fixed, s)
+    assert "solved on one mirror half" in half.messages
+    assert any("one anchor" in m for m in half.messages) == (anchors == "one")
+    monkeypatch.setattr(api, "mirror_gauge", lambda *a: None)
+    whole = solve(X, F, lm, tg, fixed, s)
+    assert "solved on the whole mesh (a part without anchors that hold it)" in whole.messages
+    assert len(half.iterations) == len(whole.iterations)
+    size = np.linalg.norm(np.ptp(X, axis=0))
+    assert np.abs(half.vertices - whole.vertices).max() <= 1e-5 * size
+    assert half.landmark_error_diag100 == pytest.approx(whole.landmark_error_diag100, abs=1e-4)
