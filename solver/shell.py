@@ -223,7 +223,10 @@ class _Pattern:
 #: are evaluated in parallel threads (numpy releases the GIL in its array loops).
 BLOCK_FACES = 8192
 #: Fewer faces than this are one block: handing work to a thread would cost more than it saves.
-MIN_SPLIT = 2048
+MIN_SPLIT = 4096
+#: Blocks per worker: two keep both cores busy while one thread holds the GIL between numpy
+#: calls; each block costs a pass over K's pattern, so more do not pay.
+BLOCKS_PER_WORKER = 2
 
 _pool, _pool_lock = None, threading.Lock()
 
@@ -236,8 +239,9 @@ def _workers():
 
 
 def face_blocks(m, workers=None):
-    """Slices of ``range(m)`` the element loops run on: one per worker, more for big meshes."""
-    n = 1 if m < MIN_SPLIT else max(workers or _workers(), -(-m // BLOCK_FACES))
+    """Slices of ``range(m)`` the element loops run on: :data:`BLOCKS_PER_WORKER` per worker,
+    more for big meshes."""
+    n = 1 if m < MIN_SPLIT else max(BLOCKS_PER_WORKER * (workers or _workers()), -(-m // BLOCK_FACES))
     edges = np.linspace(0, m, n + 1).astype(np.int64)
     return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
 
