@@ -20,6 +20,14 @@ from .linalg import cross, normalize, rodrigues, skew
 
 log = logging.getLogger(__name__)
 
+#: A full exact Newton step with decrement −g·dx below SETTLED·|E| whose energy decrease matches
+#: the quadratic model (within 5%) ends the solve: the next decrement would be far below the
+#: convergence test's 2e-10·|E|, so the confirming assembly and factorization are skipped ...
+SETTLED = 2e-8
+#: ... and moves no coordinate more than this (diagonal 1): K and B from before the step are
+#: then those at x̃ to that much. Larger steps changed the path of a buckling case (1% of its size).
+SETTLED_STEP = 1e-6
+
 
 @dataclass(frozen=True)
 class Rigid:
@@ -194,7 +202,8 @@ class Equilibrium:
 
     def solve(self, x0, plastic, max_iters=None, cancel=None, need_sensitivity=True):
         """Minimize from x0. Returns an :class:`EquilibriumResult`; the factor and B are for the
-        final x when ``need_sensitivity`` (one extra assembly when the last step was not tiny)."""
+        final x when ``need_sensitivity`` (one extra assembly when the last step was not tiny),
+        or for x before a last, settled step (:data:`SETTLED`)."""
         shell, dofs = self.shell, self.shell.dofs
         x = x0
         max_iters = self.max_iters if max_iters is None else max_iters
@@ -214,7 +223,7 @@ class Equilibrium:
                 x = dofs.add(x, dx)
                 converged = True
                 break
-            factor = None
+            kept, factor = factor, None
             slope = g @ dx
             step, E0 = 1.0, d["energy"]
             accepted = False
@@ -233,6 +242,11 @@ class Equilibrium:
             if not accepted:
                 break
             x, project = x_new, step < 1.0
+            if (kept is not None and step == 1.0 and np.abs(dx).max() <= SETTLED_STEP
+                    and -slope <= SETTLED * abs(E0) and abs(E0 - E + 0.5 * slope) <= -0.05 * slope):
+                factor, converged = kept, True     # K and B of x before that last small step
+                self.timings.count("settled")
+                break
         result = EquilibriumResult(x, converged, it)
         if need_sensitivity and converged:
             # The sensitivity solve needs the exact K and B at x̃: those of the last Newton step

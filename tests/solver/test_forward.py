@@ -101,3 +101,35 @@ def test_curved_uniform_stretch_approaches_scaled_mesh_as_thickness_decreases():
         errors.append(aligned_error(result.x, 1.5 * X))
     assert errors[0] > errors[1] > errors[2]
     assert errors[2] < 0.1 * errors[0]
+
+
+def test_a_settled_newton_solve_passes_the_convergence_test_it_skips(monkeypatch):
+    """A last small Newton step that matches its quadratic model ends the solve without the
+    confirming assembly (a live drag: a slightly changed plastic state, from the last
+    equilibrium): the result passes the Newton-decrement test there anyway (checked with a fresh
+    K), matches the fully confirmed solve, and needs fewer Newton steps."""
+    from plastic_deform.solver import equilibrium
+
+    X, F = grid(7, bump=0.3, jitter=0.2)
+    rng = np.random.default_rng(3)
+    p = identity_plasticity(len(F))
+    p[:, :3] += 0.01 * rng.standard_normal((len(F), 3))
+    nudged = p + 2e-7 * rng.standard_normal(p.shape)
+    runs = []
+    for settled in (equilibrium.SETTLED, 0.0):
+        monkeypatch.setattr(equilibrium, "SETTLED", settled)
+        shell, eq = build(X, F, anchors=[0, 6, 48])
+        start = eq.solve(X, shell.forms(p, derivatives=True)).x
+        eq.timings.clear()
+        plastic = shell.forms(nudged, derivatives=True)
+        result = eq.solve(start, plastic)
+        assert result.converged
+        runs.append((result, dict(eq.timings)))
+    (fast, t_fast), (full, t_full) = runs
+    assert t_fast.get("settled_count", 0) == 1 and "settled_count" not in t_full
+    assert t_fast["newton_count"] < t_full["newton_count"]
+    d = shell.derivatives(fast.x, plastic)
+    g = d["gradient"]
+    assert g @ np.linalg.solve(d["K"].toarray(), g) <= 2e-10 * abs(d["energy"])
+    gap = np.abs(fast.x - full.x).max()
+    assert gap <= 1e-9 * np.linalg.norm(np.ptp(X, axis=0)), gap
