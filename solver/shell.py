@@ -65,8 +65,8 @@ class Tie:
 class Dofs:
     """Reduced coordinates y: ``x_v = F_v y_v`` (F_v orthonormal, identity but for gauge vertices),
     with the coordinates in ``fixed`` (boolean (n, 3), in the y frame) eliminated and, with a
-    :class:`Tie`, the pivots' coordinates too: the free y (``n_free``, where the shell assembles)
-    are ``P z`` of the unknowns z, ``P`` (n_free, n_free − 3 r) the identity on the others and
+    :class:`Tie`, the pivots' coordinates too: the free y (``n_free``, where the shell assembles
+    unless ``P`` is a signed :meth:`selection`) are ``P z`` of the unknowns z, ``P`` (n_free, n_free − 3 r) the identity on the others and
     the rows of ``Tie.M`` on the pivots. With a ``mirror`` ``(partner (n,), R (3, 3))`` instead,
     z holds the mirror-symmetric displacements only (:meth:`_mirror_map`). ``P`` is None when
     z is the free y."""
