@@ -223,7 +223,7 @@ class Equilibrium:
                 x = dofs.add(x, dx)
                 converged = True
                 break
-            kept, factor = factor, None
+            exact, factor = factor, None      # the exact K's factor, kept for a settled step
             slope = g @ dx
             step, E0 = 1.0, d["energy"]
             accepted = False
@@ -242,9 +242,9 @@ class Equilibrium:
             if not accepted:
                 break
             x, project = x_new, step < 1.0
-            if (kept is not None and step == 1.0 and np.abs(dx).max() <= SETTLED_STEP
+            if (exact is not None and step == 1.0 and np.abs(dx).max() <= SETTLED_STEP
                     and -slope <= SETTLED * abs(E0) and abs(E0 - E + 0.5 * slope) <= -0.05 * slope):
-                factor, converged = kept, True     # K and B of x before that last small step
+                factor, converged = exact, True    # K and B of x before that last small step
                 self.timings.count("settled")
                 break
         result = EquilibriumResult(x, converged, it)

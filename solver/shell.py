@@ -66,10 +66,10 @@ class Dofs:
     """Reduced coordinates y: ``x_v = F_v y_v`` (F_v orthonormal, identity but for gauge vertices),
     with the coordinates in ``fixed`` (boolean (n, 3), in the y frame) eliminated and, with a
     :class:`Tie`, the pivots' coordinates too: the free y (``n_free``, where the shell assembles
-    unless ``P`` is a signed :meth:`selection`) are ``P z`` of the unknowns z, ``P`` (n_free, n_free − 3 r) the identity on the others and
-    the rows of ``Tie.M`` on the pivots. With a ``mirror`` ``(partner (n,), R (3, 3))`` instead,
-    z holds the mirror-symmetric displacements only (:meth:`_mirror_map`). ``P`` is None when
-    z is the free y."""
+    unless ``P`` is a signed :meth:`selection`) are ``P z`` of the unknowns z, ``P``
+    (n_free, n_free − 3 r) the identity on the others and the rows of ``Tie.M`` on the pivots.
+    With a ``mirror`` ``(partner (n,), R (3, 3))`` instead, z holds the mirror-symmetric
+    displacements only (:meth:`_mirror_map`). ``P`` is None when z is the free y."""
 
     def __init__(self, n, fixed, frames=None, tie=None, mirror=None):
         self.n = n
@@ -397,7 +397,6 @@ class Shell:
         """Energy, gradient, K (optionally PSD-projected per element) in the unknowns of
         :class:`Dofs`, and B (``mixed``; ``out["mixed"]()`` computes it afterwards from the same
         pieces). The faces are evaluated in :attr:`blocks`, in parallel."""
-        n_rows, reduce = self.n_rows, self._to_unknowns
 
         def block(b):
             f = self._faces_of(b)
@@ -411,7 +410,7 @@ class Shell:
             g += (mat.g_II[:, None, :] @ JII)[:, 0]
             g = self._local(g[:, :, None], (0,), b)[:, :, 0]
             dof = self.local_dof[b]
-            grad = np.bincount(dof[dof >= 0], weights=g[dof >= 0], minlength=n_rows)
+            grad = np.bincount(dof[dof >= 0], weights=g[dof >= 0], minlength=self.n_rows)
             K = None
             if hessian:
                 K = np.zeros((len(Ja), 18, 18))
@@ -423,9 +422,9 @@ class Shell:
             return self._weighted(mat.W, b).sum(), grad, K, (b, f, Ja, JII, mat)
 
         energies, gradients, Ks, pieces = zip(*_map(block, self.blocks))
-        out = {"energy": sum(energies), "gradient": reduce(sum(gradients))}
+        out = {"energy": sum(energies), "gradient": self._to_unknowns(sum(gradients))}
         if hessian:
-            out["K"] = reduce(self.K_pattern.matrix(sum(Ks)), both=True)
+            out["K"] = self._to_unknowns(self.K_pattern.matrix(sum(Ks)), both=True)
         del gradients, Ks                 # mixed_derivative keeps only the pieces
 
         def mixed_block(pieces):
@@ -442,7 +441,7 @@ class Shell:
 
         def mixed_derivative():
             data = sum(_map(mixed_block, pieces))
-            B = reduce(self.B_pattern.matrix(data))
+            B = self._to_unknowns(self.B_pattern.matrix(data))
             return (B if self.plastic_map is None else B @ self.plastic_map).tocsr()
 
         if mixed:

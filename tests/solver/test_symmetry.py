@@ -204,6 +204,9 @@ def test_the_half_shell_has_the_whole_derivatives_along_symmetric_displacements(
     np.testing.assert_allclose(b["K"].toarray(), (P.T @ a["K"] @ P).toarray(), atol=1e-12)
     np.testing.assert_allclose(b["B"].toarray(), (P.T @ a["B"] @ mirror.plastic_projection()).toarray(),
                                atol=1e-12)
+    q = _random_state(len(F), np.random.default_rng(6))
+    np.testing.assert_allclose((mirror.plastic_projection() @ q.ravel()).reshape(q.shape),
+                               mirror.symmetric_plastic(q), atol=1e-13)      # Π is (I + S)/2
     assert P.shape[1] < 0.55 * P.shape[0]                       # about half the unknowns
     dz = np.random.default_rng(5).standard_normal(P.shape[1])
     h = 1e-6
@@ -220,6 +223,8 @@ def test_a_frame_that_breaks_the_mirror_is_refused():
     with pytest.raises(ValueError, match="does not fit the mirror"):
         Dofs(len(X), np.zeros((len(X), 3), bool), {plane: rodrigues(np.array([0.2, 0.4, 0.1]))},
              mirror=(mirror.vertices, mirror.reflection()))
+    with pytest.raises(ValueError, match="do not combine"):
+        Dofs(len(X), np.zeros((len(X), 3), bool), tie=object(), mirror=(mirror.vertices, mirror.reflection()))
     held = np.zeros((len(X), 3), bool)
     held[int(np.flatnonzero(mirror.vertices > np.arange(len(X)))[0])] = True   # its partner is not
     with pytest.raises(ValueError, match="not mirror-closed"):
