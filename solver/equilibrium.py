@@ -163,7 +163,7 @@ class EquilibriumResult:
     converged: bool
     iterations: int
     factor: object = None          # factor of the exact K at x (when available)
-    derivs: dict = None            # derivatives at x
+    derivs: dict = None            # derivatives at x; "B" may be a function that computes it
 
 
 class Equilibrium:
@@ -185,6 +185,18 @@ class Equilibrium:
         self.timings.add("assembly", t0)
         return d
 
+    def _later(self, mixed):
+        """B from ``mixed`` when first asked for (a solve's final state may be asked only once
+        its result is out, :func:`.warm_start.complete`), timed as the assembly of the solve
+        that made it."""
+        def B():
+            t0 = time.perf_counter()
+            try:
+                return mixed()
+            finally:
+                self.timings.add("assembly", t0)
+        return B
+
     def _factor(self, K):
         t0 = time.perf_counter()
         try:
@@ -203,7 +215,7 @@ class Equilibrium:
     def solve(self, x0, plastic, max_iters=None, cancel=None, need_sensitivity=True):
         """Minimize from x0. Returns an :class:`EquilibriumResult`; the factor and B are for the
         final x when ``need_sensitivity`` (one extra assembly when the last step was not tiny),
-        or for x before a last, settled step (:data:`SETTLED`)."""
+        or for x before a last, settled step (:data:`SETTLED`; B is then computed on first use)."""
         shell, dofs = self.shell, self.shell.dofs
         x = x0
         max_iters = self.max_iters if max_iters is None else max_iters
@@ -252,9 +264,7 @@ class Equilibrium:
             # The sensitivity solve needs the exact K and B at x̃: those of the last Newton step
             # are, to within that negligible step; after a projected step, assemble them anew.
             if factor is not None:
-                t0 = time.perf_counter()
-                result.derivs, result.factor = {"B": d["mixed"]()}, factor
-                self.timings.add("assembly", t0)
+                result.derivs, result.factor = {"B": self._later(d["mixed"])}, factor
             else:
                 result.derivs = self._derivatives(x, plastic, hessian=True, mixed=True)
                 result.factor = self._factor(result.derivs["K"])

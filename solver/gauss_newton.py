@@ -83,8 +83,15 @@ class State:
     """p (6m,), equilibrium x̃ (n, 3) in the gauge frame, rigid motions [(Q, t)], K's factor and B at x̃."""
 
     def __init__(self, p, eq, motions):
-        self.p, self.x, self.factor, self.B = p, eq.x, eq.factor, eq.derivs["B"]
+        self.p, self.x, self.factor, self._B = p, eq.x, eq.factor, eq.derivs["B"]
         self.motions = motions
+
+    @property
+    def B(self):
+        """B at x̃; a settled equilibrium computes it on first use."""
+        if callable(self._B):
+            self._B = self._B()
+        return self._B
 
 
 class Stop(str, Enum):
@@ -333,7 +340,7 @@ class GaussNewton:
     def equilibrium(self, p, x_start, max_iters=None, cancel=None, eq=None):
         """Converged equilibrium (with factor and B) for p from x_start, or None; ``eq``: the
         :class:`~.equilibrium.Equilibrium` to use (default: on the current stage's shell)."""
-        plastic = self.pb.shell.forms(p.reshape(-1, 6), derivatives=True)
+        plastic = self.pb.shell.forms(p.reshape(-1, 6))
         try:
             result = (eq or self.eq).solve(x_start, plastic, max_iters=max_iters, cancel=cancel)
         except (SingularMatrix, FloatingPointError):

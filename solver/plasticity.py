@@ -13,6 +13,8 @@ Derivatives are w.r.t. the 15 plastic DoFs a face's forms depend on:
 ``[s_t (3), θ_t (3), θ_u0 (3), θ_u1 (3), θ_u2 (3)]`` (neighbors across edges 0, 1, 2).
 """
 
+import threading
+
 import numpy as np
 
 from .forms import SYM_BASIS, face_normals, orthonormal_frames
@@ -50,38 +52,60 @@ class RestGeometry:
 
 
 class PlasticForms:
-    """ā, b̄ (m, 2, 2) for plasticity p (m, 6) and, optionally, their derivatives (m, 15, 2, 2)."""
+    """ā, b̄ (m, 2, 2) for plasticity p (m, 6); their derivatives ``dabar``, ``dbbar``
+    (m, 15, 2, 2) are computed on first use (only B needs them: a trial equilibrium that fails,
+    or a final state the next solve never asks for, does not)."""
 
-    def __init__(self, rest, p, derivatives=True):
+    def __init__(self, rest, p):
+        self.rest, self.p = rest, p
         s, theta = p[:, :3], p[:, 3:]
         M, Minv = rest.M, rest.Minv
-        U = np.einsum("mc,cij->mij", s, SYM_BASIS)
-        S = Minv @ U @ M
+        self._U = U = np.einsum("mc,cij->mij", s, SYM_BASIS)
+        self._S = S = Minv @ U @ M
         self.abar = np.swapaxes(M, 1, 2) @ U @ U @ M
 
-        R = rodrigues(theta)
-        RN = np.einsum("mij,mj->mi", R, rest.N)
-        nb = np.where(rest.boundary, np.arange(len(p))[:, None], rest.neighbors)
+        self._R = R = rodrigues(theta)
+        self._RN = RN = np.einsum("mij,mj->mi", R, rest.N)
+        self._nb = nb = np.where(rest.boundary, np.arange(len(p))[:, None], rest.neighbors)
         mbar = RN[:, None, :] + RN[nb] * (~rest.boundary)[..., None]     # (m, 3 edges, 3)
-        length = np.linalg.norm(mbar, axis=2)
-        nbar = mbar / length[..., None]
-        eps = R @ rest.edges                                              # (m, 3, 2)
-        dn = np.stack([nbar[:, 0] - nbar[:, 1], nbar[:, 0] - nbar[:, 2]], axis=2)  # (m, 3, 2)
-        Bhat = 2 * np.swapaxes(dn, 1, 2) @ eps
-        St = np.swapaxes(S, 1, 2)
-        self.bbar = _sym(St @ Bhat @ S)
-        if not derivatives:
-            return
+        self._length = length = np.linalg.norm(mbar, axis=2)
+        self._nbar = nbar = mbar / length[..., None]
+        self._eps = eps = R @ rest.edges                                  # (m, 3, 2)
+        self._dn = dn = np.stack([nbar[:, 0] - nbar[:, 1], nbar[:, 0] - nbar[:, 2]], axis=2)  # (m, 3, 2)
+        self._Bhat = Bhat = 2 * np.swapaxes(dn, 1, 2) @ eps
+        self.bbar = _sym(np.swapaxes(S, 1, 2) @ Bhat @ S)
+        self._derivatives = None
+        self._lock = threading.Lock()    # B's element blocks ask from several threads
 
+    @property
+    def dabar(self):
+        return self._derived()[0]
+
+    @property
+    def dbbar(self):
+        return self._derived()[1]
+
+    def _derived(self):
+        with self._lock:
+            if self._derivatives is None:
+                self._derivatives = self._compute_derivatives()
+            return self._derivatives
+
+    def _compute_derivatives(self):
+        rest, p = self.rest, self.p
+        theta, M, Minv = p[:, 3:], rest.M, rest.Minv
+        U, S, RN, nb, nbar, length = self._U, self._S, self._RN, self._nb, self._nbar, self._length
+        eps, dn, Bhat = self._eps, self._dn, self._Bhat
+        St = np.swapaxes(S, 1, 2)
         m = len(p)
-        self.dabar = np.zeros((m, N_LOCAL, 2, 2))
-        self.dbbar = np.zeros((m, N_LOCAL, 2, 2))
+        dabar = np.zeros((m, N_LOCAL, 2, 2))
+        dbbar = np.zeros((m, N_LOCAL, 2, 2))
         # Each block below is one batched product over (m, directions, 2, 2): few numpy calls.
         Mt, F = np.swapaxes(M, 1, 2)[:, None], SYM_BASIS[None]
         U4, M4, S4, St4, Bhat4 = U[:, None], M[:, None], S[:, None], St[:, None], Bhat[:, None]
-        self.dabar[:, :3] = Mt @ (F @ U4 + U4 @ F) @ M4
+        dabar[:, :3] = Mt @ (F @ U4 + U4 @ F) @ M4
         dS = Minv[:, None] @ F @ M4
-        self.dbbar[:, :3] = _sym(np.swapaxes(dS, -1, -2) @ Bhat4 @ S4 + St4 @ Bhat4 @ dS)
+        dbbar[:, :3] = _sym(np.swapaxes(dS, -1, -2) @ Bhat4 @ S4 + St4 @ Bhat4 @ dS)
 
         # Rotations: d(R v)/dθ = -[R v]x J_l(θ); dn̄ = (I - n̄n̄ᵀ)/|m̄| dm̄.
         Jl = left_jacobian(theta)
@@ -95,10 +119,11 @@ class PlasticForms:
         # Own θ moves every n̄_e and ε: dB̂ = 2 (d dnᵀ ε + dnᵀ dε), columns (n̄0 − n̄1, n̄0 − n̄2).
         ddn = np.stack([dn_own[:, :, 0] - dn_own[:, :, 1], dn_own[:, :, 0] - dn_own[:, :, 2]], axis=-1)
         dBhat = 2 * (np.swapaxes(ddn, -1, -2) @ eps4 + dnt4 @ np.swapaxes(deps, -1, -2))
-        self.dbbar[:, 3:6] = _sym(St4 @ dBhat @ S4)
+        dbbar[:, 3:6] = _sym(St4 @ dBhat @ S4)
         # θ of the neighbor across edge e moves only n̄_e: dB̂ = 2 s_e ⊗ (εᵀ dn̄_e), with columns
         # s_e = (δ_e0 − δ_e1, δ_e0 − δ_e2), so Sᵀ dB̂ S = 2 (Sᵀ s_e) ⊗ (Sᵀ εᵀ dn̄_e).
         sign = np.array([[1.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
         u = np.einsum("mji,ej->mei", S, sign)                             # (m, 3 edges, 2)
         v = np.einsum("mba,mkb,mcek->meca", S, eps, dn_nbr, optimize=True)  # (m, 3 edges, 3 θ, 2)
-        self.dbbar[:, 6:] = _sym(2 * u[:, :, None, :, None] * v[:, :, :, None, :]).reshape(m, 9, 2, 2)
+        dbbar[:, 6:] = _sym(2 * u[:, :, None, :, None] * v[:, :, :, None, :]).reshape(m, 9, 2, 2)
+        return dabar, dbbar

@@ -66,6 +66,11 @@ class Reuse:
                 return kept[key]
             return None
 
+    def kept(self, name):
+        """The pieces of ``name`` kept now (a list)."""
+        with self._lock:
+            return list(self._items.get(name, {}).values())
+
     def keep(self, name, key, value):
         """Keep ``value`` under ``key``, dropping the oldest pieces of ``name`` beyond its count."""
         with self._lock:

@@ -381,8 +381,8 @@ class Shell:
             J[:, e, self._II_slots[e]] = second.grad[:, e]
         return J
 
-    def forms(self, p, derivatives=False):
-        return PlasticForms(self.rest, p, derivatives)
+    def forms(self, p):
+        return PlasticForms(self.rest, p)
 
     def energy(self, x, plastic):
         def block(b):

@@ -106,6 +106,7 @@ def test_plastic_forms_derivatives(mesh, plastic_p):
     rest = RestGeometry(X, F, topo.neighbors)
     p = plastic_p
     pf = PlasticForms(rest, p)
+    assert pf._derivatives is None          # computed on first use (only B needs them)
     for t in [0, 4, 11]:
         cols = [(t, c) for c in range(6)] + [(topo.neighbors[t, e], 3 + c) for e in range(3) for c in range(3)]
         for j, (u, c) in enumerate(cols):
@@ -115,7 +116,7 @@ def test_plastic_forms_derivatives(mesh, plastic_p):
             def forms(v):
                 q = p.copy()
                 q[u, c] = v[0]
-                f = PlasticForms(rest, q, derivatives=False)
+                f = PlasticForms(rest, q)
                 return np.concatenate([f.abar[t].ravel(), f.bbar[t].ravel()])
             fd = central(forms, np.array([p[u, c]]))[0]
             np.testing.assert_allclose(fd[:4], pf.dabar[t, j].ravel(), atol=1e-7)
@@ -135,7 +136,7 @@ def test_energy_gradient_hessian_and_mixed(mesh, plastic_p, gauge):
     dofs = Dofs(n, fixed, frames)
     shell = Shell(X, topo, dofs, thickness=0.05, poisson=0.3)
     x = X + 0.03 * np.random.default_rng(5).standard_normal(X.shape)
-    plastic = shell.forms(plastic_p, derivatives=True)
+    plastic = shell.forms(plastic_p)
     d = shell.derivatives(x, plastic, hessian=True, mixed=True)
     K, B = d["K"].toarray(), d["B"].toarray()
     np.testing.assert_allclose(K, K.T, atol=1e-14)
@@ -161,7 +162,7 @@ def test_blocks_of_faces_in_parallel_sum_to_the_one_block_result(mesh, plastic_p
     for split in ([0, m], [0, 5, 11, m], list(range(m + 1))):
         shell = Shell(X, topo, dofs, thickness=0.05, poisson=0.3)
         shell.blocks = [slice(a, b) for a, b in zip(split[:-1], split[1:])]
-        plastic = shell.forms(plastic_p, derivatives=True)
+        plastic = shell.forms(plastic_p)
         d = shell.derivatives(x, plastic, hessian=True, mixed=True)
         results.append((shell.energy(x, plastic), d["energy"], d["gradient"], d["K"].toarray(),
                         d["B"].toarray()))

@@ -49,7 +49,7 @@ def uniform_stretch(m, lam):
 def test_rest_state_is_a_zero_energy_equilibrium():
     X, F = grid(6, bump=0.3, jitter=0.2)
     shell, eq = build(X, F)
-    plastic = shell.forms(identity_plasticity(len(F)), derivatives=True)
+    plastic = shell.forms(identity_plasticity(len(F)))
     d = shell.derivatives(X, plastic, hessian=False)
     assert abs(d["energy"]) < 1e-25
     assert np.abs(d["gradient"]).max() < 1e-14
@@ -70,7 +70,7 @@ def test_equal_rotations_leave_energy_and_force_zero():
 def test_flat_uniform_stretch_gives_exactly_the_scaled_mesh(lam):
     X, F = flat_grid()
     shell, eq = build(X, F)
-    plastic = shell.forms(uniform_stretch(len(F), lam), derivatives=True)
+    plastic = shell.forms(uniform_stretch(len(F), lam))
     result = eq.solve(X, plastic)
     assert result.converged
     assert aligned_error(result.x, lam * X) < 1e-9
@@ -84,7 +84,7 @@ def test_flat_constant_physical_stretch_gives_that_linear_map():
     U = np.swapaxes(B, 1, 2)[:, :, :2] @ A @ B[:, :2, :]       # U_t = B_tᵀ A B_t
     p = identity_plasticity(len(F))
     p[:, :3] = np.stack([U[:, 0, 0], U[:, 0, 1], U[:, 1, 1]], 1)
-    result = eq.solve(X, shell.forms(p, derivatives=True))
+    result = eq.solve(X, shell.forms(p))
     target = X.copy()
     target[:, :2] = X[:, :2] @ A.T
     assert result.converged and aligned_error(result.x, target) < 1e-9
@@ -96,7 +96,7 @@ def test_curved_uniform_stretch_approaches_scaled_mesh_as_thickness_decreases():
     errors = []
     for h in [0.2, 0.05, 0.0125]:
         shell, eq = build(X, F, thickness=h)
-        result = eq.solve(X, shell.forms(uniform_stretch(len(F), 1.5), derivatives=True))
+        result = eq.solve(X, shell.forms(uniform_stretch(len(F), 1.5)))
         assert result.converged
         errors.append(aligned_error(result.x, 1.5 * X))
     assert errors[0] > errors[1] > errors[2]
@@ -119,9 +119,9 @@ def test_a_settled_newton_solve_passes_the_convergence_test_it_skips(monkeypatch
     for settled in (equilibrium.SETTLED, 0.0):
         monkeypatch.setattr(equilibrium, "SETTLED", settled)
         shell, eq = build(X, F, anchors=[0, 6, 48])
-        start = eq.solve(X, shell.forms(p, derivatives=True)).x
+        start = eq.solve(X, shell.forms(p)).x
         eq.timings.clear()
-        plastic = shell.forms(nudged, derivatives=True)
+        plastic = shell.forms(nudged)
         result = eq.solve(start, plastic)
         assert result.converged
         runs.append((result, dict(eq.timings)))
@@ -133,3 +133,8 @@ def test_a_settled_newton_solve_passes_the_convergence_test_it_skips(monkeypatch
     assert g @ np.linalg.solve(d["K"].toarray(), g) <= 2e-10 * abs(d["energy"])
     gap = np.abs(fast.x - full.x).max()
     assert gap <= 1e-9 * np.linalg.norm(np.ptp(X, axis=0)), gap
+    # B comes on first use (a solve's final state needs it only for the next solve), and it is
+    # B at x̃ to within that last step.
+    assert callable(fast.derivs["B"])
+    B_fast, B_x = fast.derivs["B"]().toarray(), shell.derivatives(fast.x, plastic, mixed=True)["B"].toarray()
+    assert np.abs(B_fast - B_x).max() <= 1e-5 * np.abs(B_x).max()

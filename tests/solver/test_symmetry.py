@@ -178,7 +178,7 @@ def _half_and_whole(frames=None, axis="x", seed=4):
     whole = Shell(X, topo, Dofs(n, held, frames), 0.05, 0.3)
     dofs = Dofs(n, held, frames, mirror=(mirror.vertices, mirror.reflection()))
     half = Shell(X, topo, dofs, 0.05, 0.3, *mirror.elements(), mirror.plastic_projection())
-    return mirror, whole, half, x, whole.forms(p, derivatives=True)
+    return mirror, whole, half, x, whole.forms(p)
 
 
 @pytest.mark.parametrize("frames", ["none", "selection", "general"])

@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from plastic_deform.solver import LandmarkError, Settings, SolveResult, solve
+from plastic_deform.solver import LandmarkError, Settings, SolveResult, solve, warm_start
 from plastic_deform.solver.reuse import Reuse
 from plastic_deform.solver.worker import Child
 
@@ -75,6 +75,10 @@ def test_warm_start_from_a_kept_result_skips_the_first_equilibrium(anchored):
     if anchored:
         request["fixed"] = np.array([20])
     first = solve(reuse=reuse, **request)
+    (kept,) = reuse.kept(warm_start.KEPT)
+    assert callable(kept._B)         # B of the final state: not computed for the result ...
+    warm_start.complete(reuse)       # ... but by the child once the result is sent
+    assert not callable(kept._B)
     drag = dict(request, targets=request["targets"] + [[0.02, 0.0, 0.0], [0.0, 0.0, 0.0]],
                 warm_start=first.plastic)
     warm = solve(reuse=reuse, **drag)
