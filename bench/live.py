@@ -8,7 +8,7 @@ the radius with the opposite pole anchored, it runs a cold solve in a solver pro
 (1% of the size each), each warm-started from the previous result in the same process, which
 keeps the set-up and factors (``solver.reuse``). As in the add-on, a drag's solve starts
 :data:`PAUSE` after the previous result (Live mode's debounce), time the process uses to ready
-the kept state (``warm_start.complete``). Measured per drag: wall seconds from sending
+the next drag's pieces (``Reuse.finish``). Measured per drag: wall seconds from sending
 the request to receiving the result (what the artist waits for), iterations, Newton steps, and
 the solver's own timing breakdown. Targets (issue 17): 5k triangles <= 0.2 s, 20k <= 1 s.
 Writes ``live.json`` and ``live.md`` into ``--out``.

@@ -1,6 +1,7 @@
 """The solver's public entry point: :func:`solve` and the types it takes and returns."""
 
 import dataclasses
+import functools
 import numbers
 import threading
 import time
@@ -394,6 +395,7 @@ def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, *,
     start = time.perf_counter()
     settings = settings or Settings()
     reuse = reuse if reuse is not None else Reuse()
+    reuse.drop_pending()
     hits_before = Counter(reuse.hits)
     setup = prepare(vertices, triangles, landmarks, targets, fixed, settings, weights, reuse,
                     protect)
@@ -448,6 +450,7 @@ def solve(vertices, triangles, landmarks, targets, fixed=(), settings=None, *,
         out = output(gn.positions(run.state.x, run.state.motions))
         p = run.state.p
         warm.keep(reuse, warm.kept_key(shell_key, backend, run.stage.thickness, p, out), run.state)
+        reuse.after(functools.partial(gn.prepare_next, run.state))
     err = np.linalg.norm(W @ out - targets, axis=1).max() * 100.0 / scale
     stage = run.stage
     plastic = PlasticState.from_array(p, stage.alpha, stage.thickness, out.copy(), stage.beta,

@@ -187,7 +187,7 @@ class Equilibrium:
 
     def _later(self, mixed):
         """B from ``mixed`` when first asked for (a solve's final state may be asked only once
-        its result is out, :func:`.warm_start.complete`), timed as the assembly of the solve
+        its result is out, :meth:`.reuse.Reuse.finish`), timed as the assembly of the solve
         that made it."""
         def B():
             t0 = time.perf_counter()

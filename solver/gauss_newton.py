@@ -465,6 +465,12 @@ class GaussNewton:
                 continue
             return _Accepted(State(p_new, eq, motions_new), res_new, phi_new, step), trust.accepted(rho)
 
+    def prepare_next(self, state):
+        """What a warm start from ``state`` (the next live drag) does first: B at x̃, and the
+        regularizer's factor of this stage at the starting damping."""
+        state.B
+        self._preconditioner(self.settings.damping)
+
     def symmetric(self, p):
         """p (6m,) projected onto the mirror-symmetric states when the solve is symmetric
         (removes the round-off and buckling that would break the symmetry)."""

@@ -56,6 +56,7 @@ class Reuse:
         self._items = {}
         self.hits, self.builds = Counter(), Counter()
         self._lock = threading.RLock()  # a build may look up another piece (an ordering)
+        self._after = []
 
     def find(self, name, key):
         """The piece of ``name`` kept under ``key``, or None."""
@@ -70,6 +71,20 @@ class Reuse:
         """The pieces of ``name`` kept now (a list)."""
         with self._lock:
             return list(self._items.get(name, {}).values())
+
+    def after(self, work):
+        """Queue ``work()``, what the next solve would do first, for :meth:`finish`; a new
+        solve drops what was not done (it does what it needs itself)."""
+        self._after.append(work)
+
+    def finish(self):
+        """Do the queued work: the solver process calls this once a result is sent, so a live
+        drag's next solve finds its pieces ready."""
+        while self._after:
+            self._after.pop(0)()
+
+    def drop_pending(self):
+        self._after.clear()
 
     def keep(self, name, key, value):
         """Keep ``value`` under ``key``, dropping the oldest pieces of ``name`` beyond its count."""

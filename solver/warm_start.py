@@ -35,13 +35,6 @@ def keep(reuse, key, state):
     reuse.keep(KEPT, key, state)
 
 
-def complete(reuse):
-    """Finish what the kept final states compute on first use (B of a settled equilibrium):
-    the solver process does it once the result is sent, while the artist drags on."""
-    for state in reuse.kept(KEPT):
-        state.B
-
-
 def initial_equilibrium(equilibrium, p0, p, x_start, cancel):
     """x̃(p) from ``x_start`` (n, 3), or None; when Newton cannot get there directly (a warm
     start far from the rest shape), follow p0 + t (p − p0) with adaptive t steps.

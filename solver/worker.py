@@ -119,7 +119,6 @@ class Child:
 
 def main():
     """The child's side (run by ``_BOOT``): solve requests one after the other."""
-    from . import warm_start
     from .api import solve
     from .reuse import Reuse
 
@@ -148,7 +147,7 @@ def main():
             except (pickle.PicklingError, TypeError, AttributeError):
                 send("error", RuntimeError(f"{type(err).__name__}: {err}"))
         del cancels[ident]
-        warm_start.complete(reuse)  # the result is out: ready the kept state for the next drag
+        reuse.finish()  # the result is out: ready what the next drag needs first
 
 
 def _read(requests, cancels):

@@ -58,5 +58,11 @@ def test_cache_hands_a_piece_back_only_for_its_inputs():
         reuse.get("regularizer", decade, build(decade))
     assert built == ["a", "c", "d", 1, 2, 3] and reuse.find("regularizer", 1) is None
     assert reuse.find("final", "x") is None
+    reuse.after(lambda: built.append("next"))      # work for the next solve, done by finish() ...
+    reuse.finish()
+    reuse.after(lambda: built.append("dropped"))   # ... or dropped when a new solve starts first
+    reuse.drop_pending()
+    reuse.finish()
+    assert built[-1] == "next"
     reuse.keep("final", "x", "state")
     assert reuse.find("final", "x") == "state" and reuse.hits["final"] == 1

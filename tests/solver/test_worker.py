@@ -77,12 +77,13 @@ def test_warm_start_from_a_kept_result_skips_the_first_equilibrium(anchored):
     first = solve(reuse=reuse, **request)
     (kept,) = reuse.kept(warm_start.KEPT)
     assert callable(kept._B)         # B of the final state: not computed for the result ...
-    warm_start.complete(reuse)       # ... but by the child once the result is sent
+    reuse.finish()                   # ... but by the child once the result is sent
     assert not callable(kept._B)
     drag = dict(request, targets=request["targets"] + [[0.02, 0.0, 0.0], [0.0, 0.0, 0.0]],
                 warm_start=first.plastic)
     warm = solve(reuse=reuse, **drag)
     assert warm.converged and warm.timings["kept_equilibrium_count"] == 1
+    assert "factor_regularizer_count" not in warm.timings   # readied by finish() too
     assert warm.timings.get("newton_count", 0) < solve(**drag).timings["newton_count"]
     diag = np.linalg.norm(np.ptp(request["vertices"], axis=0))  # both within the solver's stops
     np.testing.assert_allclose(warm.vertices, solve(**drag).vertices, atol=1e-5 * diag)
