@@ -147,7 +147,8 @@ def main():
             except (pickle.PicklingError, TypeError, AttributeError):
                 send("error", RuntimeError(f"{type(err).__name__}: {err}"))
         del cancels[ident]
-        reuse.finish()  # the result is out: ready what the next drag needs first
+        if requests.empty():  # the result is out and nothing waits: ready the next drag's pieces
+            reuse.finish()
 
 
 def _read(requests, cancels):
