@@ -64,7 +64,7 @@ class PlasticForms:
         self._S = S = Minv @ U @ M
         self.abar = np.swapaxes(M, 1, 2) @ U @ U @ M
 
-        self._R = R = rodrigues(theta)
+        R = rodrigues(theta)
         self._RN = RN = np.einsum("mij,mj->mi", R, rest.N)
         self._nb = nb = np.where(rest.boundary, np.arange(len(p))[:, None], rest.neighbors)
         mbar = RN[:, None, :] + RN[nb] * (~rest.boundary)[..., None]     # (m, 3 edges, 3)
