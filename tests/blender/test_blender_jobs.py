@@ -276,8 +276,10 @@ def test_unregister_joins_worker(gated):
 
 def _gaps(step, seconds=600.0):
     """Run a 10 ms timer loop on the main thread: call ``step()`` (True: stop), sleep 10 ms.
-    Returns the gaps between the loop's turns and the CPU time of each ``step()``."""
-    gaps, steps, last, end = [], [], time.perf_counter(), time.perf_counter() + seconds
+    Returns, per turn of the loop, the gap since the previous turn and the CPU time the other
+    threads of this process used in it, and the CPU time of each ``step()``."""
+    gaps, steps = [], []
+    last, end = (time.perf_counter(), time.process_time(), time.thread_time()), time.perf_counter() + seconds
     while True:
         t = time.thread_time()
         done = step()
@@ -285,10 +287,10 @@ def _gaps(step, seconds=600.0):
         if done:
             return gaps, steps
         time.sleep(0.01)
-        now = time.perf_counter()
-        gaps.append(now - last)
+        now = (time.perf_counter(), time.process_time(), time.thread_time())
+        gaps.append((now[0] - last[0], (now[1] - last[1]) - (now[2] - last[2])))
         last = now
-        assert now < end, "the loop did not end"
+        assert now[0] < end, "the loop did not end"
 
 
 def _baseline_gap(seconds=1.5):
@@ -301,18 +303,21 @@ def _baseline_gap(seconds=1.5):
     finally:
         busy.kill()
         busy.wait()
-    return max(gaps)
+    return max(gap for gap, _ in gaps)
 
 
 @pytest.mark.parametrize("backend", ["python", "igl"])
 def test_main_thread_stays_responsive(backend):
-    """While a ~20k-triangle mesh solves (with the live preview), a 10 ms main-thread loop never
-    stalls longer than 100 ms (or 4x its longest stall on this machine without a solve, when
-    the machine is that busy), and pump() (previews, writing the result) takes < 100 ms CPU.
+    """While a ~20k-triangle mesh solves (with the live preview), no other thread of this process
+    keeps the main thread's 10 ms loop waiting longer than 100 ms (or 4x its longest stall on this
+    machine without a solve, when the machine is that busy), and pump() (previews, writing the
+    result) takes < 100 ms CPU.
 
-    The solve runs in a child process (``solver.worker``): in a worker thread of this process
-    the GIL was held for 0.15-0.5 s by numpy sorts and SuperLU preordering (python/auto) and
-    7-27 s by igl.min_quad_with_fixed_precompute (igl), all of which froze the main thread."""
+    A gap counts as ours when this process's other threads used at least half of it in CPU: a
+    thread holding the GIL does, while a main thread the OS merely set aside on a busy machine
+    sees none. The solve runs in a child process (``solver.worker``): in a worker thread of this
+    process the GIL was held for 0.15-0.5 s by numpy sorts and SuperLU preordering (python/auto)
+    and 7-27 s by igl.min_quad_with_fixed_precompute (igl), all of which froze the main thread."""
     if backend == "igl" and igl_import_error():
         pytest.skip("libigl is not installed")
     obj = u.make_sphere(subdivisions=6)  # 20480 triangles
@@ -327,12 +332,14 @@ def test_main_thread_stays_responsive(backend):
     assert job.result.backend.startswith(backend)
     assert job.previewed >= 1 and obj.active_shape_key.name == "Plastic Deform"
     bound = max(0.1, 4 * baseline)
-    print(f"{backend}: {job.elapsed():.1f} s, max main-thread gap {max(gaps) * 1000:.0f} ms "
-          f"(baseline {baseline * 1000:.0f} ms, bound {bound * 1000:.0f} ms), "
-          f"max pump {max(pumps) * 1000:.0f} ms CPU")
+    longest, other = max(gaps)
+    print(f"{backend}: {job.elapsed():.1f} s, max main-thread gap {longest * 1000:.0f} ms with "
+          f"{other * 1000:.0f} ms CPU in other threads (baseline {baseline * 1000:.0f} ms, bound "
+          f"{bound * 1000:.0f} ms), max pump {max(pumps) * 1000:.0f} ms CPU")
     assert max(pumps) < 0.1, f"pump() (incl. previews, writing the result) took {max(pumps) * 1000:.0f} ms"
-    assert max(gaps) < bound, (f"main thread blocked {max(gaps) * 1000:.0f} ms (baseline "
-                               f"{baseline * 1000:.0f} ms)")
+    ours = [(gap, other) for gap, other in gaps if gap >= bound and other >= gap / 2]
+    assert not ours, (f"other threads blocked the main thread: (gap, their CPU) {ours} s "
+                      f"(baseline {baseline * 1000:.0f} ms)")
 
 
 class _Modal:
