@@ -352,11 +352,12 @@ def find(problem):
     return obj
 
 
-def write_key(problem, vertices, key_name=None):
+def write_key(problem, vertices, key_name=None, obj=None):
     """Write ``vertices`` into the result shape key (relative to Basis, value 1, made active):
     ``key_name`` if given (an existing key), else the problem's key -- a new one per solve with
-    *New Key per Solve*. Returns the key."""
-    obj = find(problem)
+    *New Key per Solve*. ``obj``: what :func:`find` just returned for ``problem`` (else it is
+    found here). Returns the key."""
+    obj = obj or find(problem)
     mesh = obj.data
     if mesh.shape_keys is None:
         obj.shape_key_add(name="Basis", from_mix=False)

@@ -121,7 +121,7 @@ class Job:
         if self._snapshot is None:
             p = self.problem
             self._snapshot = data.KeySnapshot(obj, None if p.new_key else p.key_name)
-        key = data.write_key(self.problem, vertices, self._snapshot.key_name)
+        key = data.write_key(self.problem, vertices, self._snapshot.key_name, obj)
         self._snapshot.key_name = key.name
         self.previewed += 1
 
