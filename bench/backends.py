@@ -511,7 +511,7 @@ def decide(runs):
     else:
         s += f"No libigl call exceeded the limit; auto = {name}. "
     if name == "igl+cholmod" and auto_ratios:
-        s += (f"CHOLMOD (cvxopt) in our nested-dissection ordering: time inside factor(), auto / "
+        s += (f"CHOLMOD (cvxopt): time inside factor(), auto / "
               f"python (SuperLU) {auto_ratios[0]:.2f}-{auto_ratios[-1]:.2f}x (median "
               f"{auto_ratios[len(auto_ratios) // 2]:.2f}x); it holds the GIL, so the add-on "
               "solves in a child process (`igl in a child process` rows: the UI's stall).")

@@ -10,12 +10,12 @@ import os
 
 import numpy as np
 
-from .factorization import SingularMatrix, SuperLUFactor, cholmod_import_error, nested_dissection
+from .factorization import SingularMatrix, SuperLUFactor, cholmod_import_error
 from .forms import face_normals as _face_normals
 from .mesh import Topology
 
 __all__ = ["BACKEND_ENV", "PythonBackend", "SingularMatrix", "cholmod_import_error",
-           "get_backend", "igl_import_error", "nested_dissection"]
+           "get_backend", "igl_import_error"]
 
 #: Environment variable that decides what ``"auto"`` means (``python``, ``igl`` or ``auto``);
 #: the test suite runs on the igl path with ``PLASTIC_DEFORM_BACKEND=igl``.
@@ -64,7 +64,7 @@ def get_backend(name="auto"):
     Why ``auto`` factors with CHOLMOD or SuperLU and not libigl (measurements in
     ``bench/results/backends.md``): libigl's ``min_quad_with_fixed_precompute`` holds the GIL for
     its whole duration and Eigen's simplicial Cholesky is no faster than SuperLU, while CHOLMOD's
-    supernodal Cholesky in our nested-dissection ordering is several times faster. CHOLMOD holds
+    supernodal Cholesky is several times faster. CHOLMOD holds
     the GIL too, which is why the add-on solves in a child process. Indefinite K goes to SuperLU
     on every path.
 

@@ -1,9 +1,10 @@
 """Sparse symmetric factorizations shared by every backend: SciPy's SuperLU and CHOLMOD (through
-cvxopt) in a nested-dissection ordering; ``Factor.solve(b)`` for (n,) or (n, k) right-hand sides.
+cvxopt), each in its own fill-reducing ordering; ``Factor.solve(b)`` for (n,) or (n, k)
+right-hand sides.
 
-What a factorization needs from a sparsity pattern alone (the ordering, CHOLMOD's template) is
-kept in :data:`PATTERNS`, a process-wide :class:`~.reuse.Reuse`: every Newton step factors a
-matrix of the same pattern.
+What a factorization needs from a sparsity pattern alone (CHOLMOD's template and a spare
+factor) is kept in :data:`PATTERNS`, a process-wide :class:`~.reuse.Reuse`: every Newton step
+factors a matrix of the same pattern.
 """
 
 import threading
@@ -12,7 +13,6 @@ import weakref
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from scipy.sparse import csgraph
 
 from .reuse import Reuse, fingerprint
 
@@ -22,39 +22,6 @@ PATTERNS = Reuse()
 
 class SingularMatrix(ArithmeticError):
     """The matrix could not be factored (singular or numerically so)."""
-
-
-def nested_dissection(pattern, leaf=64):
-    """Fill-reducing symmetric ordering (n,) of a sparse matrix's graph by nested dissection.
-
-    Each level splits the graph at the middle BFS level from a pseudo-peripheral node: the two
-    sides are ordered first (recursively), the separating level last. Shells are thin 2-manifolds,
-    so the separators are short curves: less fill for CHOLMOD than its own AMD. SuperLU's
-    column ordering does better without it (see ``SuperLUFactor``)."""
-    G = sp.csr_matrix(pattern, dtype=bool)
-    G = (G + G.T).tocsr()
-    out = []
-
-    def split(nodes):
-        if len(nodes) <= leaf:
-            out.append(nodes)
-            return
-        sub = G[nodes][:, nodes]
-        d = csgraph.dijkstra(sub, indices=0, unweighted=True)
-        far = int(np.argmax(np.where(np.isfinite(d), d, -1.0)))
-        d = csgraph.dijkstra(sub, indices=far, unweighted=True)
-        d[~np.isfinite(d)] = d[np.isfinite(d)].max() + 1  # other components: one side
-        levels = np.bincount(d.astype(np.int64))
-        if len(levels) < 3:  # too dense to split
-            out.append(nodes)
-            return
-        mid = min(max(int(np.searchsorted(np.cumsum(levels), len(nodes) / 2)), 1), len(levels) - 2)
-        split(nodes[d < mid])
-        split(nodes[d > mid])
-        out.append(nodes[d == mid])
-
-    split(np.arange(G.shape[0]))
-    return np.concatenate(out)
 
 
 def pattern_piece(name, K, build):
@@ -67,9 +34,6 @@ class SuperLUFactor:
         K = sp.csc_matrix(K)
         try:
             # Symmetric mode: diagonal pivots in SuperLU's minimum-degree ordering of K + Kᵀ.
-            # Not our nested dissection: it has less fill on closed surfaces, but SuperLU's
-            # supernodes degrade in it on bars and flat sheets by more than the fill saves
-            # (bench/results/backends.md).
             self._lu = spla.splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                                  options=dict(SymmetricMode=True))
         except RuntimeError as exc:
@@ -93,11 +57,10 @@ def cholmod_import_error():
 
 class _CholmodPattern:
     """What a CHOLMOD factorization needs from the pattern of a symmetric CSC matrix: the
-    entries of its lower triangle, a cvxopt matrix of that pattern whose values are replaced
-    per factorization, and the nested-dissection ordering (less fill than CHOLMOD's own AMD on
-    shell stiffness matrices, see :func:`nested_dissection`). ``spare`` holds factors of
-    this pattern that no :class:`CholmodFactor` uses any more: CHOLMOD refactors one in place,
-    which skips the symbolic analysis (a third of a factorization's time on shells)."""
+    entries of its lower triangle and a cvxopt matrix of that pattern whose values are replaced
+    per factorization. ``spare`` holds factors of this pattern that no :class:`CholmodFactor`
+    uses any more: CHOLMOD refactors one in place, which skips the symbolic analysis (its
+    ordering, a third of a factorization's time on shells)."""
 
     SPARES = 1  # the one dropped before the next factorization: memory for one factor more
 
@@ -113,7 +76,6 @@ class _CholmodPattern:
 
         self.matrix = spmatrix(matrix(np.ascontiguousarray(K.data[self.lower], dtype=np.float64)),
                                ints(K.indices[self.lower]), ints(cols[self.lower]), (n, n))
-        self.perm = ints(pattern_piece("ordering", K, nested_dissection))
         self.lock = threading.Lock()  # self.matrix holds one matrix's values at a time
         self.spare = []
 
@@ -123,7 +85,8 @@ class _CholmodPattern:
 
 
 class CholmodFactor:
-    """Supernodal Cholesky of a symmetric K by CHOLMOD (through cvxopt) in our ordering. K that
+    """Supernodal Cholesky of a symmetric K by CHOLMOD (through cvxopt) in CHOLMOD's own ordering
+    (AMD on every shell measured: a nested dissection by BFS levels had 1.1-4.4x its fill). K that
     is not positive definite is factored by SuperLU instead, the LU the python path uses, so
     Newton sees the same directions on every path."""
 
@@ -144,7 +107,7 @@ class CholmodFactor:
         with pattern.lock:
             pattern.matrix.V = matrix(K.data[pattern.lower])
             if chol is None:
-                chol = cholmod.symbolic(pattern.matrix, p=pattern.perm)
+                chol = cholmod.symbolic(pattern.matrix)
             try:
                 cholmod.numeric(pattern.matrix, chol)
             except ArithmeticError:

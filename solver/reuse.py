@@ -50,12 +50,12 @@ class Reuse:
     #: Pieces kept per name beyond the default one: the regularizer factors of two damping
     #: decades (μ moves between neighbouring decades), four sparsity patterns (the stiffness
     #: matrix and the regularizer's two blocks, plus one spare).
-    KEEP = {"regularizer": 2, "ordering": 4, "cholmod_pattern": 4}
+    KEEP = {"regularizer": 2, "cholmod_pattern": 4}
 
     def __init__(self):
         self._items = {}
         self.hits, self.builds = Counter(), Counter()
-        self._lock = threading.RLock()  # a build may look up another piece (an ordering)
+        self._lock = threading.RLock()  # a build may look up another piece
         self._after = []
 
     def find(self, name, key):

@@ -1,37 +1,18 @@
-"""The nested-dissection ordering behind the CHOLMOD factorizations: a permutation, less fill
-than the natural order on a mesh-like graph, exact solves through it; and SuperLU's exact solves
-(in its own minimum-degree ordering)."""
+"""The factorizations every backend shares: SuperLU's and CHOLMOD's exact solves (each in its own
+fill-reducing ordering), CHOLMOD's pattern reuse and its hand-over of indefinite matrices."""
 
 import numpy as np
 import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from plastic_deform.solver.backend import PythonBackend, cholmod_import_error, nested_dissection
+from plastic_deform.solver.backend import PythonBackend, cholmod_import_error
 
 
 def grid_laplacian(n):
     """5-point Laplacian + identity on an n x n grid (SPD), natural row-major numbering."""
     T = sp.diags([-1.0, 2.0, -1.0], [-1, 0, 1], shape=(n, n))
     return (sp.kron(sp.identity(n), T) + sp.kron(T, sp.identity(n)) + sp.identity(n * n)).tocsc()
-
-
-def _fill(K, perm):
-    lu = spla.splu(K[perm][:, perm].tocsc(), permc_spec="NATURAL", diag_pivot_thresh=0.0,
-                   options=dict(SymmetricMode=True))
-    return lu.L.nnz + lu.U.nnz
-
-
-def test_is_a_permutation_also_of_disconnected_graphs():
-    K = sp.block_diag([grid_laplacian(12), grid_laplacian(7), sp.identity(5)]).tocsc()
-    perm = nested_dissection(K)
-    assert np.array_equal(np.sort(perm), np.arange(K.shape[0]))
-
-
-def test_less_fill_than_the_natural_order():
-    K = grid_laplacian(40)
-    natural = _fill(K, np.arange(K.shape[0]))
-    assert _fill(K, nested_dissection(K)) < 0.6 * natural
 
 
 def test_superlu_factor_solves_exactly():
