@@ -357,7 +357,7 @@ def write_key(problem, vertices, key_name=None, obj=None):
     ``key_name`` if given (an existing key), else the problem's key -- a new one per solve with
     *New Key per Solve*. ``obj``: what :func:`find` just returned for ``problem`` (else it is
     found here). Returns the key."""
-    obj = obj or find(problem)
+    obj = obj if obj is not None else find(problem)
     mesh = obj.data
     if mesh.shape_keys is None:
         obj.shape_key_add(name="Basis", from_mix=False)
