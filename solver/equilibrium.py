@@ -212,10 +212,13 @@ class Equilibrium:
         area_ratio = np.linalg.norm(N_new, axis=1) / np.linalg.norm(N_old, axis=1)
         return bool(np.all((N_new * N_old).sum(1) > 0) and np.all(area_ratio > 1e-3))
 
-    def solve(self, x0, plastic, max_iters=None, cancel=None, need_sensitivity=True):
+    def solve(self, x0, plastic, max_iters=None, cancel=None, need_sensitivity=True, give_up=None):
         """Minimize from x0. Returns an :class:`EquilibriumResult`; the factor and B are for the
         final x when ``need_sensitivity`` (one extra assembly when the last step was not tiny),
-        or for x before a last, settled step (:data:`SETTLED`; B is then computed on first use)."""
+        or for x before a last, settled step (:data:`SETTLED`; B is then computed on first use).
+        ``give_up(x_next, decrement)``, called after each Newton direction that does not end the
+        solve with the full-step iterate and the relative Newton decrement −g·dx / |E|, returns
+        True to stop unconverged (a trial that would be thrown away anyway)."""
         shell, dofs = self.shell, self.shell.dofs
         x = x0
         max_iters = self.max_iters if max_iters is None else max_iters
@@ -234,6 +237,9 @@ class Equilibrium:
             if np.abs(dx).max() < self.xtol or -(g @ dx) <= 2e-10 * abs(d["energy"]):
                 x = dofs.add(x, dx)
                 converged = True
+                break
+            if give_up is not None and give_up(dofs.add(x, dx), -(g @ dx) / max(abs(d["energy"]), 1e-300)):
+                self.timings.count("given_up")
                 break
             exact, factor = factor, None      # the exact K's factor, kept for a settled step
             slope = g @ dx

@@ -47,6 +47,8 @@ STILL = 1e-6          # a step that would move no vertex more than this (diagona
                       # landmarks are reached is not taken: the shape is final
 FROZEN = 1e8          # bias on frozen DoFs in A: P⁻¹ then barely couples them to the free ones
 EXPLICIT_CG_TOLERANCE = 1e-6  # CG's relative residual when J is formed (products are cheap)
+QUADRATIC = 1e-2      # relative Newton decrement −g·dx / |E| below which x + dx is x̃ to within
+                      # about 1% of the trial's ratio ρ: a trial with ρ ≤ 0 there is given up
 THINNING_NEWTON = 20  # Newton steps for the equilibrium of a thinner shell: one that converges
                       # does so in a few; one creeping along a buckling mode would fail anyway,
                       # and the thicker shell is kept instead
@@ -337,12 +339,14 @@ class GaussNewton:
         self.timings.add("linear_solves", t0)
         return step
 
-    def equilibrium(self, p, x_start, max_iters=None, cancel=None, eq=None):
+    def equilibrium(self, p, x_start, max_iters=None, cancel=None, eq=None, give_up=None):
         """Converged equilibrium (with factor and B) for p from x_start, or None; ``eq``: the
-        :class:`~.equilibrium.Equilibrium` to use (default: on the current stage's shell)."""
+        :class:`~.equilibrium.Equilibrium` to use (default: on the current stage's shell);
+        ``give_up`` as in :meth:`.Equilibrium.solve`."""
         plastic = self.pb.shell.forms(p.reshape(-1, 6))
         try:
-            result = (eq or self.eq).solve(x_start, plastic, max_iters=max_iters, cancel=cancel)
+            result = (eq or self.eq).solve(x_start, plastic, max_iters=max_iters, cancel=cancel,
+                                           give_up=give_up)
         except (SingularMatrix, FloatingPointError):
             result = None
         return result if result is not None and result.converged else None
@@ -354,7 +358,7 @@ class GaussNewton:
         ``kept`` final state of an earlier solve (:mod:`.warm_start`). ``progress(iteration,
         positions)`` after each accepted iteration; ``cancel()`` True stops. Returns a
         :class:`RunResult`; raises SolverError when p has no equilibrium."""
-        s, pb = self.settings, self.pb
+        s = self.settings
         messages = []
 
         def stop(why):
@@ -446,24 +450,40 @@ class GaussNewton:
             if not self.eq.valid(x_pred, state.x):
                 x_pred = state.x
             newton = self.timings.get("newton_count", 0)
-            eq = self.equilibrium(p_new, x_pred, max_iters=s.trial_newton, cancel=cancel)
+            eq = self.equilibrium(p_new, x_pred, max_iters=s.trial_newton, cancel=cancel,
+                                  give_up=self._hopeless(p_new, motions_new, phi, pred))
             if eq is None:
                 if cancel():
                     return Stop.CANCELLED, trust
-                log.debug("mu %.2e moved %.3f: trial equilibrium failed", trust.mu, moved)
+                log.debug("mu %.2e reach %.3f moved %.3f: trial equilibrium failed", trust.mu,
+                          trust.reach, moved)
                 self.timings.count("discarded_newton", self.timings["newton_count"] - newton)
                 trust, final = trust.rejected(moved), False
                 continue
             res_new = self.residual(p_new, eq.x, motions_new)
             phi_new = self.objective(res_new)
             rho = (phi - phi_new) / pred
-            log.debug("mu %.2e moved %.3f pred %.3e rho %.3f newton %d", trust.mu, moved, pred, rho,
-                      eq.iterations)
+            log.debug("mu %.2e reach %.3f moved %.3f pred %.3e rho %.3f newton %d", trust.mu,
+                      trust.reach, moved, pred, rho, eq.iterations)
             if not trust.accepts(rho):
                 self.timings.count("discarded_newton", self.timings["newton_count"] - newton)
                 trust, final = trust.rejected(moved), False
                 continue
             return _Accepted(State(p_new, eq, motions_new), res_new, phi_new, step), trust.accepted(rho)
+
+    def _hopeless(self, p, motions, phi, pred):
+        """``give_up`` for the trial equilibrium of p: once its Newton iterations are close to x̃
+        (:data:`QUADRATIC`), Φ at the next iterate says whether the trial will decrease Φ; one
+        that will not is rejected without converging it. (Trials whose Newton iterations stall
+        far from x̃ are not given up: some of them snap through to the equilibrium a bent shell
+        must pass to go on, and stopping them leaves the solve stuck before the snap.)"""
+        def give_up(x_next, decrement):
+            if decrement > QUADRATIC:
+                return False
+            rho = (phi - self.objective(self.residual(p, x_next, motions))) / pred
+            log.debug("    estimated rho %.3f at decrement %.1e", rho, decrement)
+            return rho <= 0.0
+        return give_up
 
     def prepare_next(self, state):
         """What a warm start from ``state`` (the next live drag) does first: B at x̃, and the

@@ -130,3 +130,33 @@ def test_block_diagonal_places_each_block_on_the_diagonal():
     for i, b in enumerate(blocks):
         np.testing.assert_array_equal(dense[3 * i:3 * i + 3, 3 * i:3 * i + 3], b)
     assert np.count_nonzero(dense) == blocks.size
+
+
+def test_a_trial_that_will_not_decrease_phi_is_given_up_before_it_converges():
+    """A trial equilibrium is stopped once Newton is close to x̃ and Φ there is no lower than at
+    the current state; a trial that decreases Φ runs to convergence."""
+    X, F = grid(6, bump=0.3, jitter=0.2)
+    lm, fixed = np.array([20, 24]), [0, 1, 2, 3, 4]
+    setup = prepare(X, F, lm, X[lm] + [0.0, 0.0, 0.4], fixed, Settings(alpha=1e-3, beta=1e-3))
+    gn, pb = setup.gn, setup.problem
+    p = identity_plasticity(len(F)).ravel()
+    eq = gn.equilibrium(p, pb.X)
+    state = State(p, eq, gn.initial_motions(eq.x))
+    res = gn.residual(p, eq.x, state.motions)
+    phi = gn.objective(res)
+    step = gn.step(state, res, 1e-4, lambda: False).scaled(0.5)
+    pred = step.predicted_decrease()
+    x_pred = pb.dofs.add(state.x, step.dy)
+
+    def trial(q, x_start, give_up):
+        before = gn.timings.get("newton_count", 0)
+        out = gn.equilibrium(q, x_start, give_up=give_up)
+        return out, gn.timings["newton_count"] - before
+
+    good, _ = trial(p + step.zp, x_pred, gn._hopeless(p + step.zp, state.motions, phi, pred))
+    assert good is not None and phi - gn.objective(gn.residual(p + step.zp, good.x, state.motions)) > 0
+    bad = p - step.zp                                       # uphill: Φ grows
+    full, n_full = trial(bad, pb.dofs.add(state.x, -step.dy), None)
+    assert full is not None and gn.objective(gn.residual(bad, full.x, state.motions)) > phi
+    given_up, n = trial(bad, pb.dofs.add(state.x, -step.dy), gn._hopeless(bad, state.motions, phi, pred))
+    assert given_up is None and n < n_full and gn.timings["given_up_count"] == 1
