@@ -232,18 +232,18 @@ class Equilibrium:
             d = self._derivatives(x, plastic, hessian=True, project=project)
             g = d["gradient"]
             dx, factor = self._direction(x, plastic, d, project)
+            slope, E0 = g @ dx, d["energy"]
             # Converged when the step is negligible, or when the Newton decrement says the energy
             # is within ~1e-10 of its minimum (soft modes of thin shells move x but not E).
-            if np.abs(dx).max() < self.xtol or -(g @ dx) <= 2e-10 * abs(d["energy"]):
+            if np.abs(dx).max() < self.xtol or -slope <= 2e-10 * abs(E0):
                 x = dofs.add(x, dx)
                 converged = True
                 break
-            if give_up is not None and give_up(dofs.add(x, dx), -(g @ dx) / max(abs(d["energy"]), 1e-300)):
+            if give_up is not None and give_up(dofs.add(x, dx), -slope / max(abs(E0), 1e-300)):
                 self.timings.count("given_up")
                 break
             exact, factor = factor, None      # the exact K's factor, kept for a settled step
-            slope = g @ dx
-            step, E0 = 1.0, d["energy"]
+            step = 1.0
             accepted = False
             t0 = time.perf_counter()
             for _ in range(30):
