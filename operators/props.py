@@ -95,7 +95,9 @@ class MeshSettings(bpy.types.PropertyGroup):
         name="Alpha", default=DEFAULTS["alpha"], min=0.0, soft_max=10.0, precision=8,
         description="Smoothness weight α of the plastic field the solve starts with (the panel "
         "shows it as Smoothness, log10 α). While landmarks are not reached it is lowered tenfold "
-        f"whenever progress stalls, down to {DEFAULTS['alpha_min']:g}")
+        "whenever progress stalls, down to "
+        f"{MODE_DEFAULTS['edit']['alpha_min']:g} in Edit mode, "
+        f"{MODE_DEFAULTS['grow']['alpha_min']:g} in Grow")
     smoothness: FloatProperty(
         name="Smoothness", min=SMOOTHNESS_MIN, max=SMOOTHNESS_MAX, precision=1, step=50,
         get=_get_smoothness, set=_set_smoothness,
@@ -103,8 +105,10 @@ class MeshSettings(bpy.types.PropertyGroup):
         f"smoothness weight α (default {math.log10(DEFAULTS['alpha']):g}, i.e. α = "
         f"{DEFAULTS['alpha']:g}). Higher: a broader, smoother deformation (one landmark can grow "
         "a whole part uniformly). While landmarks are not reached the solve lowers α tenfold "
-        f"whenever progress stalls, down to {DEFAULTS['alpha_min']:g}; that floor trades "
-        "landmark accuracy for smoothness")
+        "whenever progress stalls, down to "
+        f"{MODE_DEFAULTS['edit']['alpha_min']:g} in Edit mode, "
+        f"{MODE_DEFAULTS['grow']['alpha_min']:g} in Grow; "
+        "that floor trades landmark accuracy for smoothness")
     mode: EnumProperty(
         name="Mode", default=DEFAULTS["mode"],
         items=[('edit', "Edit", "Change the shape only where the landmarks need it: the surface "

@@ -26,12 +26,14 @@ from .shell import Dofs, Shell, Tie
 from .symmetry import AXES, mirror_gauge, mirror_map, mirrored_landmarks
 
 
-#: What each mode sets where the settings leave it None: the starting bias β and the weight of
-#: |p|² in the damping metric. ``edit`` damps steps in the L2 norm, so each puts the plastic
-#: change near where the landmarks pull; ``grow`` damps in the smoothness norm, so uniform
-#: growth is a cheap step.
-MODE_DEFAULTS = {"edit": {"beta": 0.1, "damping_l2": 1e4},
-                 "grow": {"beta": 0.0, "damping_l2": 1e-2}}
+#: What each mode sets where the settings leave it None: the starting bias β, the floor of α and
+#: the weight of |p|² in the damping metric. ``edit`` damps steps in the L2 norm, so each puts
+#: the plastic change near where the landmarks pull; ``grow`` damps in the smoothness norm, so
+#: uniform growth is a cheap step. α spreads plastic change (uniform growth costs it nothing):
+#: an edit lowers it further, its bias keeping the problem well posed; with no bias (``grow``)
+#: α is all that regularizes, and below 1e-8 the steps distort (the paper's Fig. 6g).
+MODE_DEFAULTS = {"edit": {"beta": 0.1, "alpha_min": 1e-10, "damping_l2": 1e4},
+                 "grow": {"beta": 0.0, "alpha_min": 1e-8, "damping_l2": 1e-2}}
 
 
 @dataclass(frozen=True)
@@ -42,7 +44,8 @@ class Settings:
         broader, smoother deformation (one landmark can grow a whole part uniformly). While
         landmarks are farther than ``landmark_tolerance``, α is lowered tenfold whenever progress
         stalls (Φ decreases by less than ``continuation`` in an iteration), down to
-        ``alpha_min``: the floor trades landmark accuracy for smoothness. With no stage left, the
+        ``alpha_min`` (None: the mode's, edit 1e-10, grow 1e-8): the floor trades landmark
+        accuracy for smoothness; a lower α also keeps an edit nearer the pull. With no stage left, the
         solve stops when landmarks are reached or Φ decreases by less than ``tolerance``.
     mode: ``"edit"`` (default): the least plastic change that reaches the landmarks; the bias
         toward the input is weighted by distance from the pulled landmarks (``locality.py``).
@@ -71,7 +74,7 @@ class Settings:
         partner where it has none. The mesh must be symmetric. ``""``: off.
     """
     alpha: float = 1e-6
-    alpha_min: float = 1e-8
+    alpha_min: float = None
     mode: str = "edit"
     beta: float = None
     beta_min: float = 1e-5

@@ -5,9 +5,11 @@ buckling on the way. Each time progress stalls the solve moves to the next :clas
 
 1. the shell is halved toward its final thickness h (a halving without an equilibrium is not
    taken: h is then raised to the thickness kept);
-2. while the landmarks are not reached, α is lowered tenfold, down to ``alpha_min``;
+2. while the landmarks are not reached, α is lowered tenfold, down to ``alpha_min`` (the mode's
+   unless set), in ``edit`` mode not below :data:`SPREADING_ALPHA` yet;
 3. ``edit`` mode only, still while they are not reached: the cheap region of the bias widens by
-   :data:`~.locality.SPREAD`, then β is lowered tenfold, down to ``beta_min``.
+   :data:`~.locality.SPREAD` until it covers the mesh, then α is lowered on to ``alpha_min``
+   (the bias keeps the problem well posed), then β tenfold, down to ``beta_min``.
 
 Stages are values: each function returns a new one, nothing here holds or changes solver state.
 """
@@ -15,6 +17,12 @@ Stages are values: each function returns a new one, nothing here holds or change
 from dataclasses import dataclass, replace
 
 from .locality import SPREAD
+
+#: α an edit is lowered to before its cheap region widens. Lowered further while the region is
+#: still small, an edit that needs the whole part (a twisted bar) roughens and stalls; once the
+#: region covers the mesh, a lower α is what keeps the change local (a lower bias instead lets
+#: every face grow).
+SPREADING_ALPHA = 1e-8
 
 
 @dataclass(frozen=True)
@@ -55,7 +63,7 @@ def resumed(stage, settings, alpha=None, thickness=None, beta=None, spread=None)
     """``stage`` moved on to where a previous solve's continuation ended (a warm start), never
     past the floors of the settings nor back beyond where ``stage`` is."""
     if alpha is not None:
-        stage = replace(stage, alpha=min(max(alpha, settings.alpha_min), stage.alpha))
+        stage = replace(stage, alpha=min(max(alpha, settings.resolved("alpha_min")), stage.alpha))
     if relaxes(settings) and (beta is not None or spread is not None):
         beta = stage.beta if beta is None else min(max(beta, settings.beta_min), stage.beta)
         stage = replace(stage, beta=beta, spread=max(spread or 1.0, 1.0))
@@ -67,13 +75,18 @@ def resumed(stage, settings, alpha=None, thickness=None, beta=None, spread=None)
 def relaxed(stage, settings, covers):
     """The next stage with the same shell (steps 2 and 3 of the module docstring), or None when
     none is left. ``covers(spread)``: the cheap region of that spread covers the whole mesh."""
-    if stage.alpha > settings.alpha_min:
-        return replace(stage, alpha=max(stage.alpha / 10, settings.alpha_min))
-    if relaxes(settings):
+    alpha_min = settings.resolved("alpha_min")
+    edit = relaxes(settings)
+    spreading = max(alpha_min, SPREADING_ALPHA) if edit else alpha_min
+    if stage.alpha > spreading:
+        return replace(stage, alpha=max(stage.alpha / 10, spreading))
+    if edit:
         # The least plastic change that reaches the landmarks: let it spread farther from the
-        # pull first, then weaken the bias.
+        # pull first, then sharpen it (α), and only then weaken the bias.
         if not covers(stage.spread):
             return replace(stage, spread=stage.spread * SPREAD)
+        if stage.alpha > alpha_min:
+            return replace(stage, alpha=max(stage.alpha / 10, alpha_min))
         if stage.beta > settings.beta_min:
             return replace(stage, beta=max(stage.beta / 10, settings.beta_min))
     return None

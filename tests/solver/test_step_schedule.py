@@ -4,6 +4,7 @@ rule of solver/reuse.py."""
 import numpy as np
 
 from plastic_deform.solver import Settings
+from plastic_deform.solver.api import MODE_DEFAULTS
 from plastic_deform.solver.continuation import first_stage, relaxed, resumed
 from plastic_deform.solver.reuse import Reuse, fingerprint
 from plastic_deform.solver.step_control import Step, TrustRegion
@@ -22,6 +23,27 @@ def test_continuation_thins_then_lowers_alpha_then_spreads_then_lowers_beta():
     assert schedule == [(1e-6, 1, 0.1), (1e-7, 1, 0.1), (1e-7, 3, 0.1), (1e-7, 9, 0.1), (1e-7, 9, 0.01)]
     assert relaxed(first_stage(s.replace(mode="grow"), 0.01, 0.01), s.replace(mode="grow", alpha_min=1e-6),
                    covers) is None                                  # grow mode keeps its bias
+
+
+def test_an_edit_lowers_alpha_further_than_growth_unless_told():
+    def floor(settings):
+        stage = first_stage(settings, 0.01, 0.01)
+        while (nxt := relaxed(stage, settings, lambda spread: True)) is not None and nxt.alpha < stage.alpha:
+            stage = nxt
+        return stage.alpha
+
+    edit, grow = Settings(), Settings(mode="grow")
+    assert floor(edit) == MODE_DEFAULTS["edit"]["alpha_min"] < floor(grow) == MODE_DEFAULTS["grow"]["alpha_min"]
+    # An edit widens its cheap region at the grow floor, and lowers α further once it covers.
+    stage, schedule = first_stage(edit, 0.01, 0.01), []
+    for _ in range(7):
+        schedule.append((stage.alpha, stage.spread, stage.beta))
+        stage = relaxed(stage, edit, lambda spread: spread > 5)
+    assert schedule == [(1e-6, 1, 0.1), (1e-7, 1, 0.1), (1e-8, 1, 0.1), (1e-8, 3, 0.1), (1e-8, 9, 0.1),
+                        (1e-9, 9, 0.1), (1e-10, 9, 0.1)]
+    assert (stage.alpha, stage.beta) == (1e-10, 0.01)
+    assert floor(edit.replace(alpha_min=1e-7)) == floor(grow.replace(alpha_min=1e-7)) == 1e-7
+    assert resumed(first_stage(edit, 0.01, 0.01), edit, alpha=1e-12).alpha == floor(edit)
 
 
 def test_resume_never_goes_past_the_floors_nor_back():
