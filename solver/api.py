@@ -45,8 +45,9 @@ class Settings:
         landmarks are farther than ``landmark_tolerance``, α is lowered tenfold whenever progress
         stalls (Φ decreases by less than ``continuation`` in an iteration), down to
         ``alpha_min`` (None: the mode's, edit 1e-10, grow 1e-8): the floor trades landmark
-        accuracy for smoothness; a lower α also keeps an edit nearer the pull. With no stage left, the
-        solve stops when landmarks are reached or Φ decreases by less than ``tolerance``.
+        accuracy for smoothness; a lower α also keeps an edit nearer the pull. With no stage
+        left, the solve stops when landmarks are reached or Φ decreases by less than
+        ``tolerance``.
     mode: ``"edit"`` (default): the least plastic change that reaches the landmarks; the bias
         toward the input is weighted by distance from the pulled landmarks (``locality.py``).
         Only while the landmarks are not reached does its cheap region widen, then the bias
