@@ -75,18 +75,18 @@ def resumed(stage, settings, alpha=None, thickness=None, beta=None, spread=None)
 def relaxed(stage, settings, covers):
     """The next stage with the same shell (steps 2 and 3 of the module docstring), or None when
     none is left. ``covers(spread)``: the cheap region of that spread covers the whole mesh."""
-    alpha_min = settings.resolved("alpha_min")
     edit = relaxes(settings)
-    spreading = max(alpha_min, SPREADING_ALPHA) if edit else alpha_min
-    if stage.alpha > spreading:
-        return replace(stage, alpha=max(stage.alpha / 10, spreading))
+    # The least plastic change that reaches the landmarks: an edit lowers α to SPREADING_ALPHA,
+    # lets the change spread farther from the pull, then sharpens it (α on to its floor), and
+    # only then weakens the bias.
+    widening = edit and not covers(stage.spread)
+    alpha_min = settings.resolved("alpha_min")
+    floor = max(alpha_min, SPREADING_ALPHA) if widening else alpha_min
+    if stage.alpha > floor:
+        return replace(stage, alpha=max(stage.alpha / 10, floor))
     if edit:
-        # The least plastic change that reaches the landmarks: let it spread farther from the
-        # pull first, then sharpen it (α), and only then weaken the bias.
-        if not covers(stage.spread):
+        if widening:
             return replace(stage, spread=stage.spread * SPREAD)
-        if stage.alpha > alpha_min:
-            return replace(stage, alpha=max(stage.alpha / 10, alpha_min))
         if stage.beta > settings.beta_min:
             return replace(stage, beta=max(stage.beta / 10, settings.beta_min))
     return None
