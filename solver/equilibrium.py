@@ -229,6 +229,7 @@ class Equilibrium:
             if cancel is not None and cancel():
                 break
             self.timings.count("newton")
+            d = exact = None   # the last step's K, pieces and factor: freed before the next's
             d = self._derivatives(x, plastic, hessian=True, project=project)
             g = d["gradient"]
             dx, factor = self._direction(x, plastic, d, project)

@@ -47,10 +47,11 @@ class Reuse:
     that is produced rather than built (a solve's final state). ``hits``/``builds`` count per
     name. Thread-safe: two solves of one process may share the process-wide cache."""
 
-    #: Pieces kept per name beyond the default one: the regularizer factors of two damping
-    #: decades (μ moves between neighbouring decades), four sparsity patterns (the stiffness
-    #: matrix and the regularizer's two blocks, plus one spare).
-    KEEP = {"regularizer": 2, "cholmod_pattern": 4}
+    #: Pieces kept per name beyond the default one: four sparsity patterns (the stiffness matrix
+    #: and the regularizer's two blocks, plus one spare). One regularizer factor only: keeping
+    #: the factor of a second damping decade saved 4 of 22 factorizations on the 25k armadillo
+    #: (2 s of 190) for 114 MB there, and its stretch block alone is 380 MB at 86k faces.
+    KEEP = {"cholmod_pattern": 4}
 
     def __init__(self):
         self._items = {}

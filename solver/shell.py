@@ -208,12 +208,30 @@ class _Pattern:
         self.shape, self.nnz = shape, len(uniq)
 
     def part(self, block, values):
-        """The (nnz,) data of the sum of the elements in slice ``block`` (values (b, per) or
-        anything of that size)."""
+        """The sum of the elements in slice ``block`` (values (b, per) or anything of that size)
+        as ``(start, data)``: the entries ``start:start + len(data)`` of the (nnz,) data, the
+        span the block touches (a block of nearby faces touches a small part of K)."""
         a, b = block.start, block.stop
         mine = self.valid[a * self.per:b * self.per]
-        return np.bincount(self.scatter[self.starts[a]:self.starts[b]],
-                           weights=np.ravel(values)[mine], minlength=self.nnz)
+        scatter = self.scatter[self.starts[a]:self.starts[b]]
+        if not len(scatter):
+            return 0, np.zeros(0)
+        start = int(scatter.min())
+        return start, np.bincount(scatter - start, weights=np.ravel(values)[mine],
+                                  minlength=int(scatter.max()) + 1 - start)
+
+    @staticmethod
+    def add(data, part):
+        """Add a :meth:`part` to the (nnz,) ``data``, in place."""
+        start, values = part
+        data[start:start + len(values)] += values
+
+    def total(self, parts):
+        """The (nnz,) data of the sum of ``parts`` (:meth:`part`'s), added as they come."""
+        data = np.zeros(self.nnz)
+        for part in parts:
+            self.add(data, part)
+        return data
 
     def matrix(self, data):
         return sp.csr_matrix((data, self.indices, self.indptr), shape=self.shape)
@@ -247,15 +265,17 @@ def face_blocks(m, workers=None):
 
 
 def _map(fn, items):
-    """[fn(item) for item in items], in the process's shared thread pool when there are several."""
+    """fn(item) for item in items, in order, computed in the process's shared thread pool when
+    there are several. An iterator: a caller that reduces the results as they come holds a few
+    blocks' results at a time, not all of them."""
     global _pool
     items = list(items)
     if len(items) == 1:
-        return [fn(items[0])]
+        return iter([fn(items[0])])
     with _pool_lock:
         if _pool is None:
             _pool = ThreadPoolExecutor(_workers(), thread_name_prefix="plastic-deform-shell")
-    return list(_pool.map(fn, items))
+    return _pool.map(fn, items)
 
 
 def _psd_project(K):
@@ -421,11 +441,17 @@ class Shell:
                 K = self.K_pattern.part(b, self._local(K, (0, 1), b))
             return self._weighted(mat.W, b).sum(), grad, K, (b, f, Ja, JII, mat)
 
-        energies, gradients, Ks, pieces = zip(*_map(block, self.blocks))
-        out = {"energy": sum(energies), "gradient": self._to_unknowns(sum(gradients))}
+        # Summed as the blocks come: one K's data at a time, not one per block.
+        energy, gradient, pieces = 0.0, 0.0, []
+        K = np.zeros(self.K_pattern.nnz) if hessian else None
+        for e, g, Kb, piece in _map(block, self.blocks):
+            energy, gradient = energy + e, gradient + g
+            if hessian:
+                self.K_pattern.add(K, Kb)
+            pieces.append(piece)
+        out = {"energy": energy, "gradient": self._to_unknowns(gradient)}
         if hessian:
-            out["K"] = self._to_unknowns(self.K_pattern.matrix(sum(Ks)), both=True)
-        del gradients, Ks                 # mixed_derivative keeps only the pieces
+            out["K"] = self._to_unknowns(self.K_pattern.matrix(K), both=True)
 
         def mixed_block(pieces):
             b, f, Ja, JII, mat = pieces
@@ -440,7 +466,7 @@ class Shell:
             return self.B_pattern.part(b, self._local(Bl, (0,), b))
 
         def mixed_derivative():
-            data = sum(_map(mixed_block, pieces))
+            data = self.B_pattern.total(_map(mixed_block, pieces))
             B = self._to_unknowns(self.B_pattern.matrix(data))
             return (B if self.plastic_map is None else B @ self.plastic_map).tocsr()
 
