@@ -212,13 +212,19 @@ class Equilibrium:
         area_ratio = np.linalg.norm(N_new, axis=1) / np.linalg.norm(N_old, axis=1)
         return bool(np.all((N_new * N_old).sum(1) > 0) and np.all(area_ratio > 1e-3))
 
-    def solve(self, x0, plastic, max_iters=None, cancel=None, need_sensitivity=True, give_up=None):
+    def solve(self, x0, plastic, max_iters=None, cancel=None, need_sensitivity=True, give_up=None,
+              chord=None):
         """Minimize from x0. Returns an :class:`EquilibriumResult`; the factor and B are for the
         final x when ``need_sensitivity`` (one extra assembly when the last step was not tiny),
         or for x before a last, settled step (:data:`SETTLED`; B is then computed on first use).
         ``give_up(x_next, decrement)``, called after each Newton direction that does not end the
         solve with the full-step iterate and the relative Newton decrement −g·dx / |E|, returns
-        True to stop unconverged (a trial that would be thrown away anyway)."""
+        True to stop unconverged (a trial that would be thrown away anyway). ``chord``: the
+        (factor, B) of a nearby equilibrium, tried first (:meth:`_chord`)."""
+        if chord is not None:
+            result = self._chord(x0, plastic, *chord)
+            if result is not None:
+                return result
         shell, dofs = self.shell, self.shell.dofs
         x = x0
         max_iters = self.max_iters if max_iters is None else max_iters
@@ -234,9 +240,7 @@ class Equilibrium:
             g = d["gradient"]
             dx, factor = self._direction(x, plastic, d, project)
             slope, E0 = g @ dx, d["energy"]
-            # Converged when the step is negligible, or when the Newton decrement says the energy
-            # is within ~1e-10 of its minimum (soft modes of thin shells move x but not E).
-            if np.abs(dx).max() < self.xtol or -slope <= 2e-10 * abs(E0):
+            if self._converged(dx, slope, E0):
                 x = dofs.add(x, dx)
                 converged = True
                 break
@@ -261,8 +265,7 @@ class Equilibrium:
             if not accepted:
                 break
             x, project = x_new, step < 1.0
-            if (exact is not None and step == 1.0 and np.abs(dx).max() <= SETTLED_STEP
-                    and -slope <= SETTLED * abs(E0) and abs(E0 - E + 0.5 * slope) <= -0.05 * slope):
+            if exact is not None and step == 1.0 and self._settles(dx, slope, E0, E):
                 factor, converged = exact, True    # K and B of x before that last small step
                 self.timings.count("settled")
                 break
@@ -276,6 +279,40 @@ class Equilibrium:
                 result.derivs = self._derivatives(x, plastic, hessian=True, mixed=True)
                 result.factor = self._factor(result.derivs["K"])
         return result
+
+    def _converged(self, dx, slope, energy):
+        """Converged when the step is negligible, or when the Newton decrement says the energy
+        is within ~1e-10 of its minimum (soft modes of thin shells move x but not E)."""
+        return np.abs(dx).max() < self.xtol or -slope <= 2e-10 * abs(energy)
+
+    @staticmethod
+    def _settles(dx, slope, E0, E):
+        """A full step dx from energy E0 to E that ends the solve (:data:`SETTLED`)."""
+        return (np.abs(dx).max() <= SETTLED_STEP and -slope <= SETTLED * abs(E0)
+                and abs(E0 - E + 0.5 * slope) <= -0.05 * slope)
+
+    def _chord(self, x, plastic, factor, B):
+        """x̃ from x by one step with the ``factor`` of K at a nearby equilibrium (a chord step:
+        the gradient at x is assembled, no K), when that step passes Newton's convergence test
+        or settles (its energy change matches the quadratic model, so that K is right along
+        it); else None. A small drag's linear predictor lands there: the factorization and
+        Hessian assembly of a Newton step are skipped. The result keeps that factor and ``B``
+        as its sensitivity; they are the exact K and B of x̃ to within the distance of the two
+        equilibria, and the outer loop's ratio test absorbs the difference."""
+        d = self._derivatives(x, plastic, hessian=False)
+        g, E0 = d["gradient"], d["energy"]
+        dx = -factor.solve(g)
+        slope, x_new = g @ dx, self.shell.dofs.add(x, dx)
+        if not self.valid(x_new, x):
+            return None
+        if not self._converged(dx, slope, E0):
+            t0 = time.perf_counter()
+            settles = self._settles(dx, slope, E0, self.shell.energy(x_new, plastic))
+            self.timings.add("line_search", t0)
+            if not settles:
+                return None
+        self.timings.count("chord")
+        return EquilibriumResult(x_new, True, 0, factor, {"B": B})
 
     def _direction(self, x, plastic, d, projected):
         """Newton direction for K of ``d`` and the exact K's factor (None when projected); falls

@@ -161,8 +161,14 @@ class GaussNewton:
         rest = problem.shell.rest
         self.p0 = identity_plasticity(len(rest.faces)).ravel()
         self._reuse = reuse
-        self._metric_key = fingerprint(problem.shell_key, settings.resolved("damping_l2"))
-        self.L, self.D, self.LtL, self.M = reuse.get("metric", self._metric_key, self._metric)
+        self._metric_key = fingerprint(problem.shell_key)
+        self.L, self.D, self.LtL = reuse.get("metric", self._metric_key, self._metric)
+        # LM damping metric M = LᵀL + diag(D_l2): the smoothness norm plus the L2 norm
+        # (Settings.damping_l2: a little in grow mode, for the modes L does not see, so uniform
+        # growth stays cheap; dominant in edit mode, so damped steps stay near where the
+        # landmarks pull). Kept as LᵀL and a diagonal, like A: one matrix of LᵀL's pattern.
+        self.damping_l2 = settings.resolved("damping_l2")
+        self.D_l2 = self.damping_l2 * self.D
         self.where = where = problem.locality
         self.free = where.free_dofs
         self.D_held = self.D * np.repeat(where.held, 6) + FROZEN * self.D * ~self.free
@@ -174,25 +180,25 @@ class GaussNewton:
         timings.count("discarded_newton", 0)  # Newton steps of trials thrown away (reported as 0 too)
 
     def _metric(self):
-        """Plastic Laplacian L, bias weights D, LᵀL and the damping metric M."""
+        """Plastic Laplacian L, bias weights D and LᵀL."""
         rest = self.pb.shell.rest
         L, D = plastic_laplacian(rest, self.pb.X), bias_weights(rest)
-        LtL = (L.T @ L).tocsr()
-        # LM damping metric: the smoothness norm plus the L2 norm (Settings.damping_l2: a little
-        # in grow mode, for the modes L does not see, so uniform growth stays cheap; dominant in
-        # edit mode, so damped steps stay near where the landmarks pull).
-        return L, D, LtL, (LtL + self.settings.resolved("damping_l2") * sp.diags(D)).tocsr()
+        return L, D, (L.T @ L).tocsr()
 
     def enter(self, stage):
         """Iterate in ``stage`` from now on: its shell thickness and the regularizer
-        A = αLᵀL + diag(β D_r + D_h), D_r = D · relaxed(spread)."""
+        A = αLᵀL + diag(bias), bias = β D_r + D_h, D_r = D · relaxed(spread)."""
         old, self.stage = self.stage, stage
         if old is None or stage.thickness != old.thickness:
             self.eq = self.eq.on(self.pb.shell.with_thickness(stage.thickness))
         if old is None or (stage.alpha, stage.beta, stage.spread) != (old.alpha, old.beta, old.spread):
             cheap = np.repeat(self.where.relaxed(stage.spread), 6)
             self.bias = stage.beta * self.D * cheap + self.D_held
-            self.A = (stage.alpha * self.LtL + sp.diags(self.bias)).tocsr()
+
+    def regularizer(self, mu):
+        """A + μ M = (α + μ) LᵀL + diag(bias + μ D_l2) (6m x 6m, CSR): the LM system's matrix
+        without the landmark term."""
+        return ((self.stage.alpha + mu) * self.LtL + sp.diags(self.bias + mu * self.D_l2)).tocsr()
 
     # -- residual ------------------------------------------------------------------------------
 
@@ -238,12 +244,12 @@ class GaussNewton:
         α and bias)."""
         decade = round(np.log10(mu))
         st = self.stage
-        key = fingerprint(self._metric_key, self.backend.name, st.alpha, st.beta, st.spread,
-                          self._locality_key, decade)
+        key = fingerprint(self._metric_key, self.damping_l2, self.backend.name, st.alpha, st.beta,
+                          st.spread, self._locality_key, decade)
 
         def build():
             t0 = time.perf_counter()
-            factor = SplitFactor(self.backend, (self.A + 10.0 ** decade * self.M).tocsr())
+            factor = SplitFactor(self.backend, self.regularizer(10.0 ** decade))
             self.timings.add("factor_regularizer", t0)
             self.timings.count("factor_regularizer")
             return factor
@@ -307,7 +313,8 @@ class GaussNewton:
             # gradient and preconditioner (A's large diagonal there keeps P⁻¹ close to the
             # inverse of the free block).
             out = J_lT(J_l(z))
-            out[:n_p] += self.A @ z[:n_p] + mu * (self.M @ z[:n_p])
+            zp = z[:n_p]
+            out[:n_p] += (self.stage.alpha + mu) * (self.LtL @ zp) + (self.bias + mu * self.D_l2) * zp
             out[n_p:] += mu * z[n_p:]
             return out * free
 
@@ -339,14 +346,15 @@ class GaussNewton:
         self.timings.add("linear_solves", t0)
         return step
 
-    def equilibrium(self, p, x_start, max_iters=None, cancel=None, eq=None, give_up=None):
+    def equilibrium(self, p, x_start, max_iters=None, cancel=None, eq=None, give_up=None,
+                    chord=None):
         """Converged equilibrium (with factor and B) for p from x_start, or None; ``eq``: the
         :class:`~.equilibrium.Equilibrium` to use (default: on the current stage's shell);
-        ``give_up`` as in :meth:`.Equilibrium.solve`."""
+        ``give_up`` and ``chord`` as in :meth:`.Equilibrium.solve`."""
         plastic = self.pb.shell.forms(p.reshape(-1, 6))
         try:
             result = (eq or self.eq).solve(x_start, plastic, max_iters=max_iters, cancel=cancel,
-                                           give_up=give_up)
+                                           give_up=give_up, chord=chord)
         except (SingularMatrix, FloatingPointError):
             result = None
         return result if result is not None and result.converged else None
@@ -364,6 +372,9 @@ class GaussNewton:
         def stop(why):
             return RunResult(state, history, why, self.stage, messages)
 
+        # A warm start (a live drag, a bake's next frame) tries a chord step first in its trials
+        # while they pass with it: its targets are near the last ones, and so is x̃.
+        self._chords = kept is not None
         state, history = self._start(p, x_start, kept, cancel), []
         if state is None:
             return stop(Stop.CANCELLED)
@@ -450,8 +461,10 @@ class GaussNewton:
             if not self.eq.valid(x_pred, state.x):
                 x_pred = state.x
             newton = self.timings.get("newton_count", 0)
+            chord = (state.factor, state.B) if self._chords else None
             eq = self.equilibrium(p_new, x_pred, max_iters=s.trial_newton, cancel=cancel,
-                                  give_up=self._hopeless(p_new, motions_new, phi, pred))
+                                  give_up=self._hopeless(p_new, motions_new, phi, pred), chord=chord)
+            self._chords = self._chords and eq is not None and eq.iterations == 0
             if eq is None:
                 if cancel():
                     return Stop.CANCELLED, trust

@@ -138,3 +138,33 @@ def test_a_settled_newton_solve_passes_the_convergence_test_it_skips(monkeypatch
     assert callable(fast.derivs["B"])
     B_fast, B_x = fast.derivs["B"]().toarray(), shell.derivatives(fast.x, plastic, mixed=True)["B"].toarray()
     assert np.abs(B_fast - B_x).max() <= 1e-5 * np.abs(B_x).max()
+
+
+@pytest.mark.parametrize("nudge", [2e-7, 3e-2])
+def test_a_chord_step_with_a_nearby_factor_ends_the_solve_only_at_the_equilibrium(nudge):
+    """A slightly changed plastic state (a live drag) is at its equilibrium after one step with
+    the factor of K at the last one: no K is assembled or factored, and the result passes the
+    Newton-decrement test with a fresh K and matches Newton's. A larger change is not: Newton
+    runs from the same start and ends where it ends without the chord."""
+    X, F = grid(7, bump=0.3, jitter=0.2)
+    rng = np.random.default_rng(3)
+    p = identity_plasticity(len(F))
+    p[:, :3] += 0.01 * rng.standard_normal((len(F), 3))
+    nudged = p + nudge * rng.standard_normal(p.shape)
+    shell, eq = build(X, F, anchors=[0, 6, 48])
+    last = eq.solve(X, shell.forms(p))
+    plastic = shell.forms(nudged)
+    newton = eq.solve(last.x, plastic)
+    eq.timings.clear()
+    result = eq.solve(last.x, plastic, chord=(last.factor, "B at the last equilibrium"))
+    assert result.converged
+    chord = nudge < 1e-3
+    assert eq.timings.get("chord_count", 0) == chord
+    assert ("factorization_count" in eq.timings) != chord
+    if chord:
+        assert result.factor is last.factor and result.derivs["B"] == "B at the last equilibrium"
+    d = shell.derivatives(result.x, plastic)
+    g = d["gradient"]
+    assert g @ np.linalg.solve(d["K"].toarray(), g) <= 2e-10 * abs(d["energy"])
+    gap = np.abs(result.x - newton.x).max()
+    assert gap <= 1e-9 * np.linalg.norm(np.ptp(X, axis=0)), gap

@@ -56,7 +56,7 @@ def test_outer_gradient_matches_finite_differences(name):
 def test_split_regularizer_factor_solves_the_full_system():
     X, F = grid(7, bump=0.3)
     setup = prepare(X, F, [48], [X[48] + [0, 0, 0.3]], fixed=list(range(7)), settings=Settings(beta=1e-3))
-    P = (setup.gn.A + 1e-3 * setup.gn.M).tocsr()
+    P = setup.gn.regularizer(1e-3)
     b = np.random.default_rng(0).standard_normal(P.shape[0])
     x = SplitFactor(PythonBackend(), P).solve(b)
     np.testing.assert_allclose(x, spla.spsolve(P.tocsc(), b), rtol=1e-6, atol=1e-6 * np.abs(x).max())
@@ -93,7 +93,7 @@ def test_explicit_jacobian_step_equals_the_implicit_one(name):
 def test_split_regularizer_factor_solves_many_right_hand_sides():
     X, F = grid(5, bump=0.3)
     setup = prepare(X, F, [24], [X[24] + [0, 0, 0.3]], fixed=list(range(5)), settings=Settings())
-    P = (setup.gn.A + 1e-2 * setup.gn.M).tocsr()
+    P = setup.gn.regularizer(1e-2)
     b = np.random.default_rng(0).standard_normal((P.shape[0], 4))
     x = SplitFactor(PythonBackend(), P).solve(b)
     np.testing.assert_allclose(x, spla.spsolve(P.tocsc(), b), rtol=1e-6, atol=1e-6 * np.abs(x).max())

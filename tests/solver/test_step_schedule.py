@@ -76,9 +76,10 @@ def test_cache_hands_a_piece_back_only_for_its_inputs():
     assert reuse.get("metric", fingerprint(np.arange(3.0), "python", 0.5), build("b")) == "a"
     assert reuse.get("metric", fingerprint(np.arange(3), "python", 0.5), build("c")) == "c"  # dtype
     assert reuse.get("metric", key, build("d")) == "d"      # one kept: "a" was dropped for "c"
-    for decade in (1, 2, 1, 3):                             # two kept: the oldest goes first
-        reuse.get("regularizer", decade, build(decade))
-    assert built == ["a", "c", "d", 1, 2, 3] and reuse.find("regularizer", 1) is None
+    reuse.KEEP = {"pair": 2}
+    for piece in (1, 2, 1, 3):                              # two kept: the oldest goes first
+        reuse.get("pair", piece, build(piece))
+    assert built == ["a", "c", "d", 1, 2, 3] and reuse.find("pair", 1) is None
     assert reuse.find("final", "x") is None
     reuse.after(lambda: built.append("next"))      # work for the next solve, done by finish() ...
     reuse.finish()

@@ -83,12 +83,35 @@ def test_warm_start_from_a_kept_result_skips_the_first_equilibrium(anchored):
                 warm_start=first.plastic)
     warm = solve(reuse=reuse, **drag)
     assert warm.converged and warm.timings["kept_equilibrium_count"] == 1
-    assert "factor_regularizer_count" not in warm.timings   # readied by finish() too
     assert warm.timings.get("newton_count", 0) < solve(**drag).timings["newton_count"]
     diag = np.linalg.norm(np.ptp(request["vertices"], axis=0))  # both within the solver's stops
     np.testing.assert_allclose(warm.vertices, solve(**drag).vertices, atol=1e-5 * diag)
     other = dict(drag, warm_start=dataclasses.replace(first.plastic, vertices=first.vertices * 1.01))
     assert "kept_equilibrium_count" not in solve(reuse=reuse, **other).timings  # not its shape
+
+
+def test_small_drags_factor_no_stiffness_matrix_and_end_at_an_equilibrium():
+    """Live drags of 1% (the live bench's): each warm re-solve confirms its trial equilibrium by
+    a chord step with the kept factor, so it assembles and factors no K (nor the regularizer,
+    which the child readies once a result is sent), and its shape is the equilibrium of its
+    plastic state: a solve from that state alone moves no vertex."""
+    X, F = icosphere(3)
+    top, bottom = int(np.argmax(X[:, 2])), int(np.argmin(X[:, 2]))
+    diag = np.linalg.norm(np.ptp(X, axis=0))
+    request = dict(vertices=X, triangles=F, landmarks=np.array([top]), fixed=np.array([bottom]))
+    reuse, target = Reuse(), X[top] * 1.3
+    state = solve(reuse=reuse, targets=target[None], **request).plastic
+    for _ in range(2):
+        reuse.finish()
+        target = target + [0.01 * diag, 0.0, 0.0]
+        drag = solve(reuse=reuse, targets=target[None], warm_start=state, **request)
+        assert drag.converged and drag.landmark_error_diag100 <= 0.1
+        assert drag.timings.get("chord_count", 0) >= 1 and "factorization_count" not in drag.timings
+        assert "factor_regularizer_count" not in drag.timings     # readied by finish()
+        alone = solve(targets=target[None], warm_start=drag.plastic, settings=Settings(max_iters=0),
+                      **request)
+        np.testing.assert_allclose(alone.vertices, drag.vertices, atol=1e-7 * diag)
+        state = drag.plastic
 
 
 def test_without_preview_no_vertices_are_sent(child):
