@@ -46,7 +46,8 @@ def _solve(child, request):
 def _row(result, seconds):
     t = result.timings
     return {"seconds": seconds, "iterations": result.iterations[-1].index,
-            "newton_steps": t.get("newton_count", 0), "converged": result.converged,
+            "newton_steps": t.get("newton_count", 0),
+            "chord_steps": t.get("chord_count", 0), "converged": result.converged,
             "landmark_error_diag100": result.landmark_error_diag100,
             "solver_seconds": result.total_seconds,
             "timings": dict(t)}
@@ -84,9 +85,11 @@ def markdown(results):
     lines = ["# Live mode: converged shape after a small drag (`bench/live.py`)", "",
              "Icosphere, one pole pulled 30% out, opposite pole anchored; then 1% drags, each "
              "warm-started in the same solver process (set-up and factors reused).", "",
-             "| triangles | cold s (it) | drag s (it, Newton) | target s | met |", "|---|---|---|---|---|"]
+             "A chord step solves with the factor the previous solve kept (no stiffness matrix "
+             "factored); a Newton step factors a new one.", "",
+             "| triangles | cold s (it) | drag s (it, Newton, chord) | target s | met |", "|---|---|---|---|---|"]
     for r in results:
-        drags = ", ".join(f"{d['seconds']:.2f} ({d['iterations']}, {d['newton_steps']})" for d in r["drags"])
+        drags = ", ".join(f"{d['seconds']:.2f} ({d['iterations']}, {d['newton_steps']}, {d['chord_steps']})" for d in r["drags"])
         lines.append(f"| {r['triangles']} | {r['cold']['seconds']:.1f} ({r['cold']['iterations']}) | "
                      f"{drags} | {r['target_seconds'] or '-'} | "
                      f"{'-' if r['target_met'] is None else 'yes' if r['target_met'] else 'no'} |")
