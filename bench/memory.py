@@ -10,8 +10,8 @@ CG products and solves), the regularizer's factorization, the line search's ener
 the peak resident memory seen while it ran and its *transient*, how far above the memory at the
 phase's entry it went (the arrays it builds and drops). ``held`` is what the solve still holds
 at its end above the memory before it started (mostly heap that glibc keeps for reuse, not live
-arrays). Run it without the bench's ``ALLOCATOR_ENV``, so freed arrays leave the resident set
-and each phase's transient shows. Writes ``memory.json`` and ``memory.md``.
+arrays). Start it with ``solver.worker.ALLOCATOR_ENV`` in the environment to see the allocator a
+solver process runs with. Writes ``memory.json`` and ``memory.md``.
 """
 
 import argparse

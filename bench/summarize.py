@@ -145,10 +145,16 @@ def summary_markdown(results):
         for mj in sorted(machines):
             mi = json.loads(mj)
             lines.append("- " + ", ".join(f"{k} {v}" for k, v in mi.items()))
-    commits = sorted({(d.get("git") or {}).get("commit", "") + (" (solver/ modified)" if
-                      (d.get("git") or {}).get("solver_dirty") else "") for d in results} - {""})
+    # Which code each row came from: a row left from older code must not pass for a rerun.
+    commits = {}
+    for d in results:
+        git = d.get("git") or {}
+        if git.get("commit"):
+            key = git["commit"] + (" (solver/ modified)" if git.get("solver_dirty") else "")
+            commits.setdefault(key, []).append(d["case"])
     if commits:
-        lines += ["", f"Commits: {', '.join(commits)}"]
+        lines += ["", "Commits: " + "; ".join(f"{c}: {', '.join(cases)}"
+                                               for c, cases in sorted(commits.items()))]
     return "\n".join(lines) + "\n"
 
 

@@ -36,10 +36,12 @@ importlib.import_module(name + ".worker").main()
 """
 
 
-# glibc malloc hands large arrays (above 32 MB, e.g. a Newton step's per-element Hessians on a
-# big mesh) back to the kernel on free, so every step faults their pages in again. Solver
-# processes keep their heap instead (the peak is unchanged; non-glibc platforms ignore these).
-ALLOCATOR_ENV = {"MALLOC_MMAP_MAX_": "0", "MALLOC_TRIM_THRESHOLD_": str(1 << 40)}
+# glibc malloc: arrays from 32 MB up (a Newton step's per-element Hessians, a factor's workspace
+# on a big mesh) are mapped and go back to the kernel when freed; smaller ones come from a heap
+# that keeps up to 128 MB free for reuse. A heap that keeps everything fragments: the 86k
+# armadillo peaked 0.7 GB higher with it, in no less time. Fixed values, not glibc's sliding
+# threshold, so a solve's peak does not depend on what ran before it (other platforms ignore them).
+ALLOCATOR_ENV = {"MALLOC_MMAP_THRESHOLD_": str(32 << 20), "MALLOC_TRIM_THRESHOLD_": str(128 << 20)}
 
 
 class Child:
