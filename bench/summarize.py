@@ -331,9 +331,16 @@ def readme_markdown(results):
     lines = ["| case | mode | V | landmark error (paper) | s / it (paper) | "
              "changed surface: ours (ARAP, Lapl.) | volume | dH p99: ours (ARAP, Lapl.) "
              "| broken |", "|---|---|---|---|---|---|---|---|---|"]
+    # The commit most rows came from is the current run's; a row from another is marked.
+    commits = [(d.get("git") or {}).get("commit") for d in results]
+    current = max(set(commits), key=commits.count) if commits else None
+    older = False
     for d in results:
+        case = d["case"]
+        if (d.get("git") or {}).get("commit") != current:
+            case, older = case + " †", True
         if d.get("status") != "ok":
-            lines.append(f"| {d['case']} | - | {_f(d.get('n_vertices'))} | **{d.get('status')}** |"
+            lines.append(f"| {case} | - | {_f(d.get('n_vertices'))} | **{d.get('status')}** |"
                          + " - |" * 5)
             continue
         row, byname = d.get("paper_row") or {}, dict(_methods(d))
@@ -350,12 +357,14 @@ def readme_markdown(results):
         vol = (d.get("metrics") or {}).get("relative_volume_change")
         paper = lambda key: f" ({_f(row[key])})" if row.get(key) is not None else ""  # noqa: E731
         lines.append(
-            f"| {d['case']} | {(d.get('settings') or {}).get('mode', '-')} | {d.get('n_vertices')} | "
+            f"| {case} | {(d.get('settings') or {}).get('mode', '-')} | {d.get('n_vertices')} | "
             f"{_f(d['landmark_error_diag100']['max'])}{paper('landmark_error')} | "
             f"{_f(d.get('seconds_per_iteration'))}{paper('seconds_per_iteration')} | "
             f"{pct[0]} ({pct[1]}, {pct[2]}) | {'-' if vol is None else f'{vol * 100:+.0f}%'} | "
             f"{_f(dh[0])} ({_f(dh[1])}, {_f(dh[2])}) | "
             f"{_f(((d.get('metrics') or {}).get('flipped_or_collapsed') or {}).get('count'))} |")
+    if older:
+        lines += ["", "† from an earlier version of the solver, not yet rerun."]
     return lines
 
 

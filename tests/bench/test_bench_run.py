@@ -91,3 +91,19 @@ def test_run_records_solver_errors(tmp_path):
     d = json.loads((out / "squarespike.json").read_text())
     assert d["status"] == "error" and "boom" in d["error"]
     assert "**error**" in (out / "SUMMARY.md").read_text()
+
+
+def test_readme_table_marks_rows_from_an_earlier_commit():
+    from bench import summarize
+
+    def row(case, commit):
+        return {"case": case, "status": "ok", "n_vertices": 4, "git": {"commit": commit},
+                "settings": {"mode": "edit"}, "landmark_error_diag100": {"max": 0.1},
+                "seconds_per_iteration": 1.0, "metrics": {}}
+
+    lines = summarize.readme_markdown([row("a", "new"), row("b", "old"), row("c", "new")])
+    assert lines[2].startswith("| a |") and lines[4].startswith("| c |")
+    assert lines[3].startswith("| b † |") and lines[-1].startswith("† ")
+    assert not summarize.readme_markdown([row("a", "new")])[-1].startswith("†")
+    summary = summarize.summary_markdown([row("a", "new"), row("b", "old")])
+    assert "new: a" in summary and "old: b" in summary
