@@ -87,9 +87,11 @@ def markdown(results):
              "warm-started in the same solver process (set-up and factors reused).", "",
              "A chord step solves with the factor the previous solve kept (no stiffness matrix "
              "factored); a Newton step factors a new one.", "",
-             "| triangles | cold s (it) | drag s (it, Newton, chord) | target s | met |", "|---|---|---|---|---|"]
+             "| triangles | cold s (it) | drag s (it, Newton, chord) | target s | met |",
+             "|---|---|---|---|---|"]
     for r in results:
-        drags = ", ".join(f"{d['seconds']:.2f} ({d['iterations']}, {d['newton_steps']}, {d['chord_steps']})" for d in r["drags"])
+        drags = ", ".join(f"{d['seconds']:.2f} ({d['iterations']}, {d['newton_steps']}, "
+                          f"{d['chord_steps']})" for d in r["drags"])
         lines.append(f"| {r['triangles']} | {r['cold']['seconds']:.1f} ({r['cold']['iterations']}) | "
                      f"{drags} | {r['target_seconds'] or '-'} | "
                      f"{'-' if r['target_met'] is None else 'yes' if r['target_met'] else 'no'} |")

@@ -195,10 +195,14 @@ class GaussNewton:
             cheap = np.repeat(self.where.relaxed(stage.spread), 6)
             self.bias = stage.beta * self.D * cheap + self.D_held
 
+    def _regularizer_terms(self, mu):
+        """(c, d) with A + μ M = c LᵀL + diag(d): c = α + μ, d = bias + μ D_l2 (6m,)."""
+        return self.stage.alpha + mu, self.bias + mu * self.D_l2
+
     def regularizer(self, mu):
-        """A + μ M = (α + μ) LᵀL + diag(bias + μ D_l2) (6m x 6m, CSR): the LM system's matrix
-        without the landmark term."""
-        return ((self.stage.alpha + mu) * self.LtL + sp.diags(self.bias + mu * self.D_l2)).tocsr()
+        """A + μ M (6m x 6m, CSR): the LM system's matrix without the landmark term."""
+        c, d = self._regularizer_terms(mu)
+        return (c * self.LtL + sp.diags(d)).tocsr()
 
     # -- residual ------------------------------------------------------------------------------
 
@@ -308,13 +312,15 @@ class GaussNewton:
             Pr = np.linalg.inv(Jr.T @ Jr + mu * np.eye(n_r))
             precond = lambda v: np.concatenate([P.solve(v[:n_p]), Pr @ v[n_p:]]) * free  # noqa: E731
 
+        c, d = self._regularizer_terms(mu)
+
         def H(z):
             # Frozen DoFs stay 0 in every CG iterate: their rows are masked out here and in the
             # gradient and preconditioner (A's large diagonal there keeps P⁻¹ close to the
             # inverse of the free block).
             out = J_lT(J_l(z))
             zp = z[:n_p]
-            out[:n_p] += (self.stage.alpha + mu) * (self.LtL @ zp) + (self.bias + mu * self.D_l2) * zp
+            out[:n_p] += c * (self.LtL @ zp) + d * zp
             out[n_p:] += mu * z[n_p:]
             return out * free
 
@@ -463,7 +469,8 @@ class GaussNewton:
             newton = self.timings.get("newton_count", 0)
             chord = (state.factor, state.B) if self._chords else None
             eq = self.equilibrium(p_new, x_pred, max_iters=s.trial_newton, cancel=cancel,
-                                  give_up=self._hopeless(p_new, motions_new, phi, pred), chord=chord)
+                                  give_up=self._hopeless(p_new, motions_new, phi, pred),
+                                  chord=chord)
             self._chords = self._chords and eq is not None and eq.iterations == 0
             if eq is None:
                 if cancel():

@@ -10,8 +10,9 @@ Who keeps what, each keyed by its inputs:
 - per series of solves (the :class:`Reuse` a caller passes to :func:`~.api.solve`): topology
   (triangles), the shell's DoFs and sparsity patterns (rest mesh, anchors, gauges, ν), the
   plastic Laplacian L with LᵀL (rest mesh), the regularizer factors (L, damping_l2, α, β,
-  spread, locality, damping decade) and the final state of the last solve (:mod:`.warm_start`: shell, backend, h,
-  p and the vertices the solve returned, so only a warm start from that very result finds it);
+  spread, locality, damping decade) and the final state of the last solve (:mod:`.warm_start`:
+  shell, backend, h, p and the vertices the solve returned, so only a warm start from that very
+  result finds it);
 - per process (:data:`.factorization.PATTERNS`): what a sparse factorization needs from a
   matrix's sparsity pattern alone (orderings, CHOLMOD templates).
 
