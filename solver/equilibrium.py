@@ -20,9 +20,12 @@ from .linalg import cross, normalize, rodrigues, skew
 
 log = logging.getLogger(__name__)
 
+#: Relative Newton decrement −g·dx / |E| at which x is x̃: the energy is within about this much
+#: of its minimum (soft modes of thin shells move x but not E).
+CONVERGED = 2e-10
 #: A full exact Newton step with decrement −g·dx below SETTLED·|E| whose energy decrease matches
-#: the quadratic model (within 5%) ends the solve: the next decrement would be far below the
-#: convergence test's 2e-10·|E|, so the confirming assembly and factorization are skipped ...
+#: the quadratic model (within 5%) ends the solve: the next decrement would be far below
+#: :data:`CONVERGED`, so the confirming assembly and factorization are skipped ...
 SETTLED = 2e-8
 #: ... and moves no coordinate more than this (diagonal 1): K and B from before the step are
 #: then those at x̃ to that much. Larger steps changed the path of a buckling case (1% of its size).
@@ -281,9 +284,8 @@ class Equilibrium:
         return result
 
     def _converged(self, dx, slope, energy):
-        """Converged when the step is negligible, or when the Newton decrement says the energy
-        is within ~1e-10 of its minimum (soft modes of thin shells move x but not E)."""
-        return np.abs(dx).max() < self.xtol or -slope <= 2e-10 * abs(energy)
+        """Converged when the step is negligible or the relative Newton decrement at most :data:`CONVERGED`."""
+        return np.abs(dx).max() < self.xtol or -slope <= CONVERGED * abs(energy)
 
     @staticmethod
     def _settles(dx, slope, E0, E):

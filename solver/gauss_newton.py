@@ -32,7 +32,7 @@ import scipy.sparse as sp
 
 from . import warm_start
 from .continuation import first_stage, relaxed
-from .equilibrium import Equilibrium
+from .equilibrium import CONVERGED, Equilibrium
 from .errors import SolverError
 from .factorization import SingularMatrix
 from .laplacian import bias_weights, plastic_laplacian
@@ -49,6 +49,9 @@ FROZEN = 1e8          # bias on frozen DoFs in A: P⁻¹ then barely couples the
 EXPLICIT_CG_TOLERANCE = 1e-6  # CG's relative residual when J is formed (products are cheap)
 QUADRATIC = 1e-2      # relative Newton decrement −g·dx / |E| below which x + dx is x̃ to within
                       # about 1% of the trial's ratio ρ: a trial with ρ ≤ 0 there is given up
+CREEP = 0.6           # decrement ratio per Newton step at or above which, twice running below
+                      # QUADRATIC, a trial equilibrium creeps along a soft mode of the shell
+                      # instead of converging quadratically (see creeps())
 THINNING_NEWTON = 20  # Newton steps for the equilibrium of a thinner shell: one that converges
                       # does so in a few; one creeping along a buckling mode would fail anyway,
                       # and the thicker shell is kept instead
@@ -136,6 +139,22 @@ class _Accepted:
     residual: tuple
     phi: float
     step: Step
+
+
+def creeps(decrements, max_iters):
+    """Whether a Newton solve with relative decrements −g·dx / |E| (one per step, latest last)
+    will not converge in its ``max_iters`` steps: near x̃ (the last three below
+    :data:`QUADRATIC`) Newton converges quadratically, and a decrement that kept at least
+    :data:`CREEP` of its value in each of the last two steps, extrapolated at that rate over
+    the steps left, stays above :data:`~.equilibrium.CONVERGED`: the solve creeps along a soft
+    mode."""
+    d = decrements[-3:]
+    if len(d) < 3 or max(d) > QUADRATIC or min(d) <= 0.0:   # ≤ 0: K indefinite there
+        return False
+    rates = d[1] / d[0], d[2] / d[1]
+    if min(rates) < CREEP:
+        return False
+    return d[2] * min(rates[1], 1.0) ** (max_iters - len(decrements)) > CONVERGED
 
 
 def _block_diagonal(blocks):
@@ -494,12 +513,19 @@ class GaussNewton:
     def _hopeless(self, p, motions, phi, pred):
         """``give_up`` for the trial equilibrium of p: once its Newton iterations are close to x̃
         (:data:`QUADRATIC`), Φ at the next iterate says whether the trial will decrease Φ; one
-        that will not is rejected without converging it. (Trials whose Newton iterations stall
-        far from x̃ are not given up: some of them snap through to the equilibrium a bent shell
-        must pass to go on, and stopping them leaves the solve stuck before the snap.)"""
+        that will not is rejected without converging it, and so is one that :func:`creeps` (it
+        would fail at ``trial_newton``). (Trials whose Newton iterations stall far from x̃ are
+        not given up: some of them snap through to the equilibrium a bent shell must pass to go
+        on, and stopping them leaves the solve stuck before the snap.)"""
+        decrements = []
+
         def give_up(x_next, decrement):
+            decrements.append(decrement)
             if decrement > QUADRATIC:
                 return False
+            if creeps(decrements, self.settings.trial_newton):
+                self.timings.count("creeping")
+                return True
             rho = (phi - self.objective(self.residual(p, x_next, motions))) / pred
             log.debug("    estimated rho %.3f at decrement %.1e", rho, decrement)
             return rho <= 0.0

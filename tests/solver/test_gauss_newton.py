@@ -160,3 +160,27 @@ def test_a_trial_that_will_not_decrease_phi_is_given_up_before_it_converges():
     assert full is not None and gn.objective(gn.residual(bad, full.x, state.motions)) > phi
     given_up, n = trial(bad, pb.dofs.add(state.x, -step.dy), gn._hopeless(bad, state.motions, phi, pred))
     assert given_up is None and n < n_full and gn.timings["given_up_count"] == 1
+
+
+def test_a_trial_equilibrium_that_creeps_is_given_up_and_one_that_speeds_up_is_not():
+    """Decrement sequences of trial equilibria logged on the Fig. 17l ears and the beetle: near x̃
+    a plateau (a soft mode) cannot reach the convergence test in the steps left; a slow start
+    that turns quadratic, and quadratic convergence, are left to run."""
+    from plastic_deform.solver.equilibrium import CONVERGED
+    from plastic_deform.solver.gauss_newton import creeps
+
+    def first_stop(decrements, max_iters=12):
+        return next((k for k in range(1, len(decrements) + 1) if creeps(decrements[:k], max_iters)), None)
+
+    plateau = [5e-3, 6e-5, 3e-5, 2e-6, 9e-7, 6e-7, 4e-7, 4e-7, 3e-7, 3e-7, 3e-7]
+    assert first_stop(plateau) == 7                 # two rates of 2/3 in a row, five steps early
+    rising = [5e-4, 6e-6, 5e-6, 5e-6, 6e-6, 7e-6]   # moving away from x̃
+    assert first_stop(rising) == 4
+    speeds_up = [5e-3, 1e-3, 4e-4, 2e-4, 1e-4, 3e-5, 5e-6, 7e-8]
+    assert first_stop(speeds_up) is None
+    assert first_stop([5e-3, 2e-5, 3e-10]) is None
+    far = [0.5, 0.4, 0.35, 0.3, 0.28]               # far from x̃ a stall may still snap through
+    assert first_stop(far) is None
+    # Slow but with enough steps left to get there at that rate: not hopeless.
+    slow = [1e-9, 7e-10, 5e-10]
+    assert 5e-10 * (5 / 7) ** 9 < CONVERGED and first_stop(slow) is None
