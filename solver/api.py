@@ -43,11 +43,11 @@ class Settings:
     alpha: smoothness of the plastic field (|Lp|², area-weighted) the solve starts with. Higher:
         broader, smoother deformation (one landmark can grow a whole part uniformly). While
         landmarks are farther than ``landmark_tolerance``, α is lowered tenfold whenever progress
-        stalls (Φ decreases by less than ``continuation`` in an iteration, 5x that before a
-        stage that only lowers α: ``continuation.EAGER``), down to ``alpha_min`` (None: the
-        mode's, edit 1e-10, grow 1e-8): the floor trades landmark accuracy for smoothness; a
-        lower α also keeps an edit nearer the pull. With no stage left, the solve stops when
-        landmarks are reached or Φ decreases by less than ``tolerance``.
+        stalls (Φ decreases by less than ``continuation`` in an iteration), down to
+        ``alpha_min`` (None: the mode's, edit 1e-10, grow 1e-8): the floor trades landmark
+        accuracy for smoothness; a lower α also keeps an edit nearer the pull. With no stage
+        left, the solve stops when landmarks are reached or Φ decreases by less than
+        ``tolerance``.
     mode: ``"edit"`` (default): the least plastic change that reaches the landmarks; the bias
         toward the input is weighted by distance from the pulled landmarks (``locality.py``).
         Only while the landmarks are not reached does its cheap region widen, then the bias

@@ -18,12 +18,6 @@ from dataclasses import dataclass, replace
 
 from .locality import SPREAD
 
-#: A stage whose next one only lowers α moves on once an iteration decreases Φ by less than this
-#: many times ``continuation``: a lower α keeps an edit as local, so the stage's last few percent
-#: are left to the next one. A wider cheap region, a lower β or a thinner shell waits for a full
-#: stall (moved on early, an edit spreads farther and a thinning shell buckles).
-EAGER = 5.0
-
 #: α an edit is lowered to before its cheap region widens. Lowered further while the region is
 #: still small, an edit that needs the whole part (a twisted bar) roughens and stalls; once the
 #: region covers the mesh, a lower α is what keeps the change local (a lower bias instead lets
@@ -97,10 +91,3 @@ def relaxed(stage, settings, covers):
             return replace(stage, beta=max(stage.beta / 10, settings.beta_min))
     return None
 
-
-def stall(stage, settings, covers, reached):
-    """The relative decrease of Φ in an iteration below which ``stage`` moves on (see
-    :data:`EAGER`; ``covers`` as in :func:`relaxed`)."""
-    nxt = None if reached or stage.thinner else relaxed(stage, settings, covers)
-    only_alpha = nxt is not None and (nxt.spread, nxt.beta) == (stage.spread, stage.beta)
-    return settings.continuation * (EAGER if only_alpha else 1.0)

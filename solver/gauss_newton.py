@@ -31,7 +31,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import warm_start
-from .continuation import first_stage, relaxed, stall
+from .continuation import first_stage, relaxed
 from .equilibrium import CONVERGED, Equilibrium
 from .errors import SolverError
 from .factorization import SingularMatrix
@@ -423,7 +423,7 @@ class GaussNewton:
             if self._done(history[-1], phi):
                 return stop(Stop.REACHED)
             tiny = phi <= 1e-16 * history[0].objective
-            if decrease < stall(self.stage, s, self.where.covers, reached) or tiny:  # the next stage
+            if decrease < s.continuation or tiny:         # progress stalls: the next stage
                 stage, changed, notes = self._next_stage(state, reached, cancel)
                 self.enter(stage)
                 messages += notes

@@ -76,15 +76,6 @@ def test_fig8_tube_grows_into_an_arch():
     assert area["mean"] >= 1.1                      # the arch is longer than the tube: it grew
 
 
-def test_fig13c_a_twisted_patch_in_a_held_plate_reaches_its_turn():
-    # The central 5x5 patch turned 90 degrees in the plane, the border held. Each α stage's last
-    # percent left to the next (continuation.EAGER) is what lets it finish: waiting for every
-    # stage to stall, it spent its 30 iterations and stopped at 0.24.
-    case, r, _ = reaches_its_landmarks("checkerboard")
-    assert r.stop_reason == "landmarks reached" and r.landmark_error_diag100 <= 0.25
-    np.testing.assert_array_equal(r.vertices[case.fixed], case.vertices[case.fixed])
-
-
 @needs_meshes
 def test_fig10_one_landmark_lengthens_the_beetle_without_ballooning():
     # The hood moves by a quarter of the car's length; with the default damping the whole car

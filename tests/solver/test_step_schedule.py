@@ -5,7 +5,7 @@ import numpy as np
 
 from plastic_deform.solver import Settings
 from plastic_deform.solver.api import MODE_DEFAULTS
-from plastic_deform.solver.continuation import EAGER, first_stage, relaxed, resumed, stall
+from plastic_deform.solver.continuation import first_stage, relaxed, resumed
 from plastic_deform.solver.reuse import Reuse, fingerprint
 from plastic_deform.solver.step_control import Step, TrustRegion
 
@@ -44,24 +44,6 @@ def test_an_edit_lowers_alpha_further_than_growth_unless_told():
     assert (stage.alpha, stage.beta) == (1e-10, 0.01)
     assert floor(edit.replace(alpha_min=1e-7)) == floor(grow.replace(alpha_min=1e-7)) == 1e-7
     assert resumed(first_stage(edit, 0.01, 0.01), edit, alpha=1e-12).alpha == floor(edit)
-
-
-def test_a_stage_moves_on_early_only_to_a_lower_alpha():
-    """Lowering α keeps an edit local: that stage moves on at EAGER times ``continuation``; a
-    wider cheap region, a lower β and a thinner shell wait for the full stall."""
-    s, covers = Settings(), lambda spread: spread > 5
-    stage = first_stage(s, 0.01, 0.01)
-    kinds = []
-    while (nxt := relaxed(stage, s, covers)) is not None:
-        kinds.append(stall(stage, s, covers, reached=False) / s.continuation)
-        stage = nxt
-    # α to 1e-8, spread x3 twice, α to 1e-10, then β down to beta_min
-    assert kinds == [EAGER, EAGER, 1, 1, EAGER, EAGER, 1, 1, 1, 1]
-    start = first_stage(s, 0.04, 0.01)
-    assert stall(start, s, covers, reached=False) == s.continuation        # the shell thins first
-    assert stall(first_stage(s, 0.01, 0.01), s, covers, reached=True) == s.continuation
-    grow = Settings(mode="grow")
-    assert stall(first_stage(grow, 0.01, 0.01), grow, covers, reached=False) == EAGER * grow.continuation
 
 
 def test_resume_never_goes_past_the_floors_nor_back():
