@@ -284,7 +284,8 @@ class Equilibrium:
         return result
 
     def _converged(self, dx, slope, energy):
-        """Converged when the step is negligible or the relative Newton decrement at most :data:`CONVERGED`."""
+        """Converged when the step is negligible or the relative Newton decrement is at most
+        :data:`CONVERGED`."""
         return np.abs(dx).max() < self.xtol or -slope <= CONVERGED * abs(energy)
 
     @staticmethod

@@ -132,9 +132,9 @@ def test_block_diagonal_places_each_block_on_the_diagonal():
     assert np.count_nonzero(dense) == blocks.size
 
 
-def test_a_trial_that_will_not_decrease_phi_is_given_up_before_it_converges():
-    """A trial equilibrium is stopped once Newton is close to x̃ and Φ there is no lower than at
-    the current state; a trial that decreases Φ runs to convergence."""
+def _trial_setup():
+    """A small held grid pulled up, at its first state: (gn, pb, p, state, Φ, a good step, its
+    predicted decrease)."""
     X, F = grid(6, bump=0.3, jitter=0.2)
     lm, fixed = np.array([20, 24]), [0, 1, 2, 3, 4]
     setup = prepare(X, F, lm, X[lm] + [0.0, 0.0, 0.4], fixed, Settings(alpha=1e-3, beta=1e-3))
@@ -145,7 +145,13 @@ def test_a_trial_that_will_not_decrease_phi_is_given_up_before_it_converges():
     res = gn.residual(p, eq.x, state.motions)
     phi = gn.objective(res)
     step = gn.step(state, res, 1e-4, lambda: False).scaled(0.5)
-    pred = step.predicted_decrease()
+    return gn, pb, p, state, phi, step, step.predicted_decrease()
+
+
+def test_a_trial_that_will_not_decrease_phi_is_given_up_before_it_converges():
+    """A trial equilibrium is stopped once Newton is close to x̃ and Φ there is no lower than at
+    the current state; a trial that decreases Φ runs to convergence."""
+    gn, pb, p, state, phi, step, pred = _trial_setup()
     x_pred = pb.dofs.add(state.x, step.dy)
 
     def trial(q, x_start, give_up):
@@ -162,6 +168,10 @@ def test_a_trial_that_will_not_decrease_phi_is_given_up_before_it_converges():
     assert given_up is None and n < n_full and gn.timings["given_up_count"] == 1
 
 
+#: Relative Newton decrements of a trial equilibrium logged on the Fig. 17l ears: a soft mode.
+PLATEAU = [5e-3, 6e-5, 3e-5, 2e-6, 9e-7, 6e-7, 4e-7, 4e-7, 3e-7, 3e-7, 3e-7]
+
+
 def test_a_trial_equilibrium_that_creeps_is_given_up_and_one_that_speeds_up_is_not():
     """Decrement sequences of trial equilibria logged on the Fig. 17l ears and the beetle: near x̃
     a plateau (a soft mode) cannot reach the convergence test in the steps left; a slow start
@@ -172,8 +182,7 @@ def test_a_trial_equilibrium_that_creeps_is_given_up_and_one_that_speeds_up_is_n
     def first_stop(decrements, max_iters=12):
         return next((k for k in range(1, len(decrements) + 1) if creeps(decrements[:k], max_iters)), None)
 
-    plateau = [5e-3, 6e-5, 3e-5, 2e-6, 9e-7, 6e-7, 4e-7, 4e-7, 3e-7, 3e-7, 3e-7]
-    assert first_stop(plateau) == 7                 # two rates of 2/3 in a row, five steps early
+    assert first_stop(PLATEAU) == 7                 # two rates of 2/3 in a row, five steps early
     rising = [5e-4, 6e-6, 5e-6, 5e-6, 6e-6, 7e-6]   # moving away from x̃
     assert first_stop(rising) == 4
     speeds_up = [5e-3, 1e-3, 4e-4, 2e-4, 1e-4, 3e-5, 5e-6, 7e-8]
@@ -184,3 +193,12 @@ def test_a_trial_equilibrium_that_creeps_is_given_up_and_one_that_speeds_up_is_n
     # Slow but with enough steps left to get there at that rate: not hopeless.
     slow = [1e-9, 7e-10, 5e-10]
     assert 5e-10 * (5 / 7) ** 9 < CONVERGED and first_stop(slow) is None
+
+
+def test_a_trial_whose_newton_creeps_is_given_up_by_its_give_up():
+    # The trial's give_up sees each Newton decrement; on a good step (ρ > 0) only the creep stops it.
+    gn, pb, p, state, phi, step, pred = _trial_setup()
+    give_up = gn._hopeless(p + step.zp, state.motions, phi, pred)
+    x_pred = pb.dofs.add(state.x, step.dy)
+    stopped_at = next(k for k, d in enumerate(PLATEAU, 1) if give_up(x_pred, d))
+    assert stopped_at == 7 and gn.timings["creeping_count"] == 1
