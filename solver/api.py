@@ -51,7 +51,8 @@ class Settings:
     mode: ``"edit"`` (default): the least plastic change that reaches the landmarks; the bias
         toward the input is weighted by distance from the pulled landmarks (``locality.py``).
         Only while the landmarks are not reached does its cheap region widen, then the bias
-        relax tenfold down to ``beta_min``: the rest of the shape keeps its size and form.
+        relax tenfold down to ``beta_min`` (a β stage also ends once the landmarks stop
+        approaching): the rest of the shape keeps its size and form.
         ``"grow"``: free growth (β = 0 unless set), e.g. a whole part scaled up from one
         landmark. The mode also sets ``damping_l2`` unless given (``MODE_DEFAULTS``).
     beta: bias toward the input shape (|p − p0|²); None takes the mode's (edit 0.1, grow 0).
@@ -87,7 +88,7 @@ class Settings:
     thickness_floor: float = 0.15
     poisson: float = 0.3
     landmark_weight: float = 1.0
-    max_iters: int = 30
+    max_iters: int = 40
     continuation: float = 1e-2         # progress per iteration (fraction of Φ) that ends a continuation stage
     tolerance: float = 1e-3            # ... that ends the solve once no stage is left
     landmark_tolerance: float = 0.1

@@ -9,7 +9,8 @@ buckling on the way. Each time progress stalls the solve moves to the next :clas
    unless set), in ``edit`` mode not below :data:`SPREADING_ALPHA` yet;
 3. ``edit`` mode only, still while they are not reached: the cheap region of the bias widens by
    :data:`~.locality.SPREAD` until it covers the mesh, then α is lowered on to ``alpha_min``
-   (the bias keeps the problem well posed), then β tenfold, down to ``beta_min``.
+   (the bias keeps the problem well posed), then β tenfold, down to ``beta_min``. A stage
+   before a lower β also ends when the landmarks stop approaching (``gauss_newton.py``).
 
 Stages are values: each function returns a new one, nothing here holds or changes solver state.
 """

@@ -423,7 +423,7 @@ class GaussNewton:
             if self._done(history[-1], phi):
                 return stop(Stop.REACHED)
             tiny = phi <= 1e-16 * history[0].objective
-            if decrease < s.continuation or tiny:         # progress stalls: the next stage
+            if decrease < s.continuation or tiny or self._approach_stalls(history, reached):
                 stage, changed, notes = self._next_stage(state, reached, cancel)
                 self.enter(stage)
                 messages += notes
@@ -571,6 +571,18 @@ class GaussNewton:
 
     def _landmarks_reached(self, it):
         return it.landmark_max * self.pb.to_diag100 <= self.settings.landmark_tolerance
+
+    def _approach_stalls(self, history, reached):
+        """A stage whose next one lowers β is done once an iteration brings the farthest landmark
+        less than ``continuation`` closer, though Φ still decreases: β is lowered only to reach
+        the landmarks, and what such a stage still gains is its own bias, given up in the next."""
+        if reached or self.stage.thinner:
+            return False
+        nxt = relaxed(self.stage, self.settings, self.where.covers)
+        if nxt is None or nxt.beta >= self.stage.beta:
+            return False
+        before, after = history[-2].landmark_max, history[-1].landmark_max
+        return before - after < self.settings.continuation * before
 
     def _report(self, index, state, res, phi, step, clock):
         pb = self.pb

@@ -202,3 +202,32 @@ def test_a_trial_whose_newton_creeps_is_given_up_by_its_give_up():
     x_pred = pb.dofs.add(state.x, step.dy)
     stopped_at = next(k for k, d in enumerate(PLATEAU, 1) if give_up(x_pred, d))
     assert stopped_at == 7 and gn.timings["creeping_count"] == 1
+
+
+def test_a_stage_before_a_lower_bias_ends_when_the_landmarks_stop_approaching():
+    """β is lowered only to reach the landmarks: a stage whose next one lowers it moves on once
+    the farthest landmark comes less than ``continuation`` closer, though Φ still decreases.
+    Other stages, and a solve whose landmarks are reached, wait for Φ to stall."""
+    from dataclasses import replace
+
+    from plastic_deform.solver.continuation import relaxed
+    from plastic_deform.solver.gauss_newton import Iteration
+
+    X, F = grid(5, bump=0.3)
+    s = Settings(mode="edit")
+    gn = prepare(X, F, [12], [X[12] + [0, 0, 0.3]], fixed=list(range(5)), settings=s).gn
+    covered = replace(gn.stage, alpha=s.resolved("alpha_min"), spread=1e6,
+                      thickness=gn.stage.final_thickness)
+    assert relaxed(covered, s, gn.where.covers).beta < covered.beta     # next: a lower β
+
+    def history(before, after):
+        return [Iteration(k, 1.0, d, d, 0.0, 0.0) for k, d in enumerate((before, after))]
+
+    gn.stage = covered
+    assert gn._approach_stalls(history(1.0, 0.995), reached=False)
+    assert not gn._approach_stalls(history(1.0, 0.95), reached=False)
+    assert not gn._approach_stalls(history(1.0, 1.0), reached=True)
+    gn.stage = replace(covered, alpha=1e-6)                              # next: a lower α
+    assert not gn._approach_stalls(history(1.0, 1.0), reached=False)
+    gn.stage = replace(covered, thickness=4 * covered.final_thickness)  # next: a thinner shell
+    assert not gn._approach_stalls(history(1.0, 1.0), reached=False)
