@@ -752,6 +752,8 @@ _BUILDERS = {
     "armadillo": _armadillo,
 }
 
+#: ``Settings.landmark_tolerance``'s default; a paper case whose Table 1 error is smaller asks for it.
+LANDMARK_TOLERANCE = 0.1
 #: All case names, smallest first.
 CASES = tuple(_BUILDERS)
 #: A subset that runs in well under a minute per case.
@@ -765,6 +767,11 @@ def get_case(name):
     except KeyError:
         raise KeyError(f"unknown case {name!r}; known: {', '.join(CASES)}") from None
     case = builder()
+    eps = (case.paper_row or {}).get("landmark_error")
+    if eps is not None and eps < LANDMARK_TOLERANCE:
+        # The accuracy Table 1 reports for the case is what the case asks for (an artist's
+        # setting, not a solver knob): without it a solve stops as soon as it is within 0.1.
+        case.settings = {"landmark_tolerance": eps, **case.settings}
     case.landmarks = np.asarray(case.landmarks, dtype=np.int64)
     case.fixed = np.asarray(case.fixed, dtype=np.int64)
     case.targets = np.asarray(case.targets, dtype=np.float64).reshape(-1, 3)

@@ -262,3 +262,12 @@ def test_surface_landmark_case_measures_its_surface_point():
     moved[case.triangles[face]] += case.targets[0] - centre   # the face carried onto its target
     assert M.landmark_error_diag100(moved, case.landmark_spec, case.targets, case.vertices)[0] < 1e-9
     assert M.landmark_error_diag100(moved, case.landmarks, case.targets, case.vertices)[0] > 1.0
+
+
+def test_paper_cases_ask_for_the_accuracy_table_1_reports():
+    from plastic_deform.solver import Settings
+
+    assert C.LANDMARK_TOLERANCE == Settings().landmark_tolerance
+    asked = {name: C.get_case(name).settings.get("landmark_tolerance")
+             for name in ("cylinder", "cactus", "bar", "sphere")}
+    assert asked == {"cylinder": 0.01, "cactus": 0.05, "bar": None, "sphere": None}
