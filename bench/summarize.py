@@ -331,9 +331,9 @@ def readme_markdown(results):
     lines = ["| case | mode | V | landmark error (paper) | s / it (paper) | "
              "changed surface: ours (ARAP, Lapl.) | volume | dH p99: ours (ARAP, Lapl.) "
              "| broken |", "|---|---|---|---|---|---|---|---|---|"]
-    # The commit most rows came from is the current run's; a row from another is marked.
-    commits = [(d.get("git") or {}).get("commit") for d in results]
-    current = max(set(commits), key=commits.count) if commits else None
+    # The newest run's commit is the current code's; a row from another is marked.
+    newest = max(results, key=lambda d: d.get("started") or "", default={})
+    current = (newest.get("git") or {}).get("commit")
     older = False
     for d in results:
         case = d["case"]
@@ -364,7 +364,8 @@ def readme_markdown(results):
             f"{_f(dh[0])} ({_f(dh[1])}, {_f(dh[2])}) | "
             f"{_f(((d.get('metrics') or {}).get('flipped_or_collapsed') or {}).get('count'))} |")
     if older:
-        lines += ["", "† from an earlier version of the solver, not yet rerun."]
+        lines += ["", "† from an earlier version of the solver than the newest rows, not rerun "
+                  "since (`bench/results/SUMMARY.md` lists each row's commit)."]
     return lines
 
 

@@ -97,13 +97,18 @@ def test_readme_table_marks_rows_from_an_earlier_commit():
     from bench import summarize
 
     def row(case, commit):
+        started = {"old": "2026-12-01T10:00:00+00:00", "new": "2026-12-02T10:00:00+00:00"}[commit]
         return {"case": case, "status": "ok", "n_vertices": 4, "git": {"commit": commit},
-                "settings": {"mode": "edit"}, "landmark_error_diag100": {"max": 0.1},
-                "seconds_per_iteration": 1.0, "metrics": {}}
+                "started": started, "settings": {"mode": "edit"},
+                "landmark_error_diag100": {"max": 0.1}, "seconds_per_iteration": 1.0, "metrics": {}}
 
     lines = summarize.readme_markdown([row("a", "new"), row("b", "old"), row("c", "new")])
     assert lines[2].startswith("| a |") and lines[4].startswith("| c |")
     assert lines[3].startswith("| b † |") and lines[-1].startswith("† ")
+    # The newest run's rows are the current ones even when most rows are older.
+    lines = summarize.readme_markdown([row("a", "old"), row("b", "old"), row("c", "new")])
+    assert lines[2].startswith("| a † |") and lines[3].startswith("| b † |")
+    assert lines[4].startswith("| c |")
     assert not summarize.readme_markdown([row("a", "new")])[-1].startswith("†")
     summary = summarize.summary_markdown([row("a", "new"), row("b", "old")])
     assert "new: a" in summary and "old: b" in summary
