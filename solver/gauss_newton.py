@@ -103,7 +103,7 @@ class Stop(str, Enum):
     """Why :meth:`GaussNewton.run` stopped (the value is the report's ``stop_reason``)."""
     REACHED = "landmarks reached"
     CONVERGED = "objective converged"          # stationary, or too little progress per iteration
-    NO_DECREASE = "no further decrease"        # μ grew past TrustRegion.MU_MAX
+    NO_DECREASE = "no further decrease"        # every trial failed until μ or the reach ran out
     ITERATION_CAP = "iteration cap"
     CANCELLED = "cancelled"
 
@@ -463,6 +463,7 @@ class GaussNewton:
         to go on with. ``final``: the landmarks are reached on the final shell, so a step that
         barely moves the shape is not worth taking."""
         s, pb = self.settings, self.pb
+        rejected = False
         while True:
             if cancel():
                 return Stop.CANCELLED, trust
@@ -475,8 +476,9 @@ class GaussNewton:
                 return Stop.REACHED, trust
             step, moved = trust.clip(step)
             pred = step.predicted_decrease()
-            if pred <= 1e-14 * phi:                   # stationary: nothing left to gain
-                return Stop.CONVERGED, trust
+            if pred <= 1e-14 * phi:
+                # Nothing left to gain: stationary, unless rejected trials shrank the step to this.
+                return (Stop.NO_DECREASE if rejected else Stop.CONVERGED), trust
             p_new = self.symmetric(state.p + step.zp)
             motions_new, col = [], 0
             for group, motion in zip(pb.rigid, state.motions):
@@ -497,7 +499,7 @@ class GaussNewton:
                 log.debug("mu %.2e reach %.3f moved %.3f: trial equilibrium failed", trust.mu,
                           trust.reach, moved)
                 self.timings.count("discarded_newton", self.timings["newton_count"] - newton)
-                trust, final = trust.rejected(moved), False
+                trust, final, rejected = trust.rejected(moved), False, True
                 continue
             res_new = self.residual(p_new, eq.x, motions_new)
             phi_new = self.objective(res_new)
@@ -506,7 +508,7 @@ class GaussNewton:
                       trust.reach, moved, pred, rho, eq.iterations)
             if not trust.accepts(rho):
                 self.timings.count("discarded_newton", self.timings["newton_count"] - newton)
-                trust, final = trust.rejected(moved), False
+                trust, final, rejected = trust.rejected(moved), False, True
                 continue
             return _Accepted(State(p_new, eq, motions_new), res_new, phi_new, step), trust.accepted(rho)
 

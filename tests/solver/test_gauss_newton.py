@@ -231,3 +231,18 @@ def test_a_stage_before_a_lower_bias_ends_when_the_landmarks_stop_approaching():
     assert not gn._approach_stalls(history(1.0, 1.0), reached=False)
     gn.stage = replace(covered, thickness=4 * covered.final_thickness)  # next: a thinner shell
     assert not gn._approach_stalls(history(1.0, 1.0), reached=False)
+
+
+def test_a_step_that_never_finds_a_decrease_stops_as_no_decrease_not_converged():
+    """When every trial fails, the trust region shrinks the step to nothing; that is the end of
+    the decrease, not a stationary point, and the solve must say so."""
+    from plastic_deform.solver.gauss_newton import Stop
+    from plastic_deform.solver.step_control import TrustRegion
+
+    gn, pb, p, state, phi, step, pred = _trial_setup()
+    res = gn.residual(p, state.x, state.motions)
+    gn.equilibrium = lambda *args, **kwargs: None             # no trial equilibrium converges
+    gn._chords = False
+    trust = TrustRegion(gn.settings.damping, gn.settings.max_displacement, gn.settings.max_displacement)
+    stop, _ = gn._trial(state, res, phi, trust, False, lambda: False)
+    assert stop is Stop.NO_DECREASE
