@@ -196,6 +196,7 @@ class GaussNewton:
         self.stage = None
         self.enter(first_stage(settings, problem.thickness_start, problem.thickness))
         self._implicit_cg = 0                 # CG products of the last implicit step
+        self._chords = False                  # trials try a chord step first (a warm start's run)
         timings.count("discarded_newton", 0)  # Newton steps of trials thrown away (reported as 0 too)
 
     def _metric(self):

@@ -242,7 +242,6 @@ def test_a_step_that_never_finds_a_decrease_stops_as_no_decrease_not_converged()
     gn, pb, p, state, phi, step, pred = _trial_setup()
     res = gn.residual(p, state.x, state.motions)
     gn.equilibrium = lambda *args, **kwargs: None             # no trial equilibrium converges
-    gn._chords = False
     trust = TrustRegion(gn.settings.damping, gn.settings.max_displacement, gn.settings.max_displacement)
     stop, _ = gn._trial(state, res, phi, trust, False, lambda: False)
     assert stop is Stop.NO_DECREASE
