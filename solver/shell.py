@@ -238,8 +238,10 @@ class _Pattern:
 
 
 #: Faces per block of the element loops: bounds the (block, 18, 18) temporaries, and the blocks
-#: are evaluated in parallel threads (numpy releases the GIL in its array loops).
-BLOCK_FACES = 8192
+#: are evaluated in parallel threads (numpy releases the GIL in its array loops). A block's
+#: temporaries are about 16 kB per face, two blocks at a time: 2048 faces keep them near 60 MB
+#: (8192 peaked 56 MB higher on the 25k armadillo, in no less time).
+BLOCK_FACES = 2048
 #: Fewer faces than this are one block: handing work to a thread would cost more than it saves.
 MIN_SPLIT = 4096
 #: Blocks per worker: two keep both cores busy while one thread holds the GIL between numpy

@@ -41,7 +41,10 @@ importlib.import_module(name + ".worker").main()
 # that keeps up to 128 MB free for reuse. A heap that keeps everything fragments: the 86k
 # armadillo peaked 0.7 GB higher with it, in no less time. Fixed values, not glibc's sliding
 # threshold, so a solve's peak does not depend on what ran before it (other platforms ignore them).
-ALLOCATOR_ENV = {"MALLOC_MMAP_THRESHOLD_": str(32 << 20), "MALLOC_TRIM_THRESHOLD_": str(128 << 20)}
+# One arena: by default each thread of the element pool (shell.py) gets its own heap, and the
+# memory one frees is not reused by the other; the 25k armadillo peaked 140 MB higher so.
+ALLOCATOR_ENV = {"MALLOC_MMAP_THRESHOLD_": str(32 << 20), "MALLOC_TRIM_THRESHOLD_": str(128 << 20),
+                 "MALLOC_ARENA_MAX": "1"}
 
 
 class Child:
