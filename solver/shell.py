@@ -190,41 +190,50 @@ class Dofs:
 
 
 class _Pattern:
-    """CSR pattern + scatter map for summing per-element blocks (np.bincount, no COO→CSR each
-    time): ``per`` entries per element, in element order; summed over a slice of elements at a
-    time (:meth:`part`), so the elements can be evaluated block by block."""
+    """CSR pattern + scatter maps for summing per-element blocks (np.bincount, no COO→CSR each
+    time): ``per`` entries per element, in element order, summed one of ``blocks`` (slices of
+    the elements) at a time (:meth:`part`), so the elements can be evaluated block by block.
 
-    def __init__(self, rows, cols, shape, per):
+    Each block keeps the entries it touches (sorted) and each of its values' place among them:
+    a block's sum costs its own size, not the pattern's. Faces in mesh order touch entries all
+    over K (on both armadillos every block spans 99.9% of it, and touches 4-18% of it)."""
+
+    def __init__(self, rows, cols, shape, per, blocks):
         valid = (rows >= 0) & (cols >= 0)
         key = rows[valid] * shape[1] + cols[valid]
         uniq, scatter = np.unique(key, return_inverse=True)
         index = np.int32 if len(uniq) < 2 ** 31 and max(shape) < 2 ** 31 else np.int64  # half the memory
-        self.scatter = scatter.astype(index)
+        del key
+        scatter = scatter.astype(index)
+        starts = np.concatenate([[0], np.cumsum(valid.reshape(-1, per).sum(1))])
+        touched, place = np.zeros(len(uniq), bool), np.empty(len(uniq), index)
+        self._blocks = {}
+        for block in blocks:
+            entries = scatter[starts[block.start]:starts[block.stop]]
+            touched[entries] = True
+            mine = np.flatnonzero(touched).astype(index)
+            touched[mine] = False
+            place[mine] = np.arange(len(mine), dtype=index)
+            self._blocks[block.start, block.stop] = mine, place[entries]
         self.valid, self.per = valid, per
-        self.starts = np.concatenate([[0], np.cumsum(valid.reshape(-1, per).sum(1))])
         self.indices = (uniq % shape[1]).astype(index)
         r = uniq // shape[1]
         self.indptr = np.searchsorted(r, np.arange(shape[0] + 1)).astype(index)
         self.shape, self.nnz = shape, len(uniq)
 
     def part(self, block, values):
-        """The sum of the elements in slice ``block`` (values (b, per) or anything of that size)
-        as ``(start, data)``: the entries ``start:start + len(data)`` of the (nnz,) data, the
-        span the block touches (a block of nearby faces touches a small part of K)."""
-        a, b = block.start, block.stop
-        mine = self.valid[a * self.per:b * self.per]
-        scatter = self.scatter[self.starts[a]:self.starts[b]]
-        if not len(scatter):
-            return 0, np.zeros(0)
-        start = int(scatter.min())
-        return start, np.bincount(scatter - start, weights=np.ravel(values)[mine],
-                                  minlength=int(scatter.max()) + 1 - start)
+        """The sum of the elements in slice ``block``, one of the pattern's blocks (values
+        (b, per) or anything of that size), as ``(entries, data)``: the entries of the (nnz,)
+        data the block touches and their sums."""
+        entries, place = self._blocks[block.start, block.stop]
+        mine = self.valid[block.start * self.per:block.stop * self.per]
+        return entries, np.bincount(place, weights=np.ravel(values)[mine], minlength=len(entries))
 
     @staticmethod
     def add(data, part):
         """Add a :meth:`part` to the (nnz,) ``data``, in place."""
-        start, values = part
-        data[start:start + len(values)] += values
+        entries, values = part
+        data[entries] += values                       # entries are distinct: no lost updates
 
     def total(self, parts):
         """The (nnz,) data of the sum of ``parts`` (:meth:`part`'s), added as they come."""
@@ -293,10 +302,11 @@ class Shell:
     weights (default: every face, once). A mirror-symmetric solve sums each mirror pair once,
     twice over (:meth:`~.symmetry.Mirror.elements`): on symmetric x and p that is the energy, and
     its derivatives along the symmetric displacements (``dofs``) are exact; ``plastic_map``
-    (6m, 6m), the projection onto the symmetric plastic states, makes B's exact too."""
+    (6m, 6m), the projection onto the symmetric plastic states, makes B's exact too.
+    ``blocks``: slices of the elements the element loops run on (default :func:`face_blocks`)."""
 
     def __init__(self, X, topology, dofs, thickness, poisson, elements=None, weights=None,
-                 plastic_map=None):
+                 plastic_map=None, blocks=None):
         self.faces = topology.faces
         self.opposite = topology.opposite
         self.neighbors = topology.neighbors
@@ -327,9 +337,10 @@ class Shell:
         for v, F in dofs.frames.items():
             for t, slot in zip(*np.nonzero(stencil == v)):
                 self._gauge_elems.setdefault(int(t), []).append((int(slot), F))
+        self.blocks = face_blocks(len(e)) if blocks is None else list(blocks)
         r = np.repeat(self.local_dof, 18, axis=1)
         c = np.tile(self.local_dof, (1, 18))
-        self.K_pattern = _Pattern(r.ravel(), c.ravel(), (n, n), 18 * 18)
+        self.K_pattern = _Pattern(r.ravel(), c.ravel(), (n, n), 18 * 18, self.blocks)
         nb = self.neighbors[e]
         pcols = np.concatenate([6 * e[:, None] + np.arange(6)] +
                                [np.where(nb[:, k:k + 1] >= 0, 6 * nb[:, k:k + 1] + 3 + np.arange(3), -1)
@@ -337,9 +348,8 @@ class Shell:
         self.p_cols = pcols
         rb = np.repeat(self.local_dof, N_LOCAL, axis=1)
         cb = np.tile(pcols, (1, 18))
-        self.B_pattern = _Pattern(rb.ravel(), cb.ravel(), (n, 6 * m), 18 * N_LOCAL)
+        self.B_pattern = _Pattern(rb.ravel(), cb.ravel(), (n, 6 * m), 18 * N_LOCAL, self.blocks)
         self._II_slots = [stencil_slots(k) for k in range(3)]
-        self.blocks = face_blocks(len(e))
         self._every_face = elements is None
 
     def _faces_of(self, block):

@@ -160,8 +160,8 @@ def test_blocks_of_faces_in_parallel_sum_to_the_one_block_result(mesh, plastic_p
     x = X + 0.03 * np.random.default_rng(6).standard_normal(X.shape)
     results = []
     for split in ([0, m], [0, 5, 11, m], list(range(m + 1))):
-        shell = Shell(X, topo, dofs, thickness=0.05, poisson=0.3)
-        shell.blocks = [slice(a, b) for a, b in zip(split[:-1], split[1:])]
+        blocks = [slice(a, b) for a, b in zip(split[:-1], split[1:])]
+        shell = Shell(X, topo, dofs, thickness=0.05, poisson=0.3, blocks=blocks)
         plastic = shell.forms(plastic_p)
         d = shell.derivatives(x, plastic, hessian=True, mixed=True)
         results.append((shell.energy(x, plastic), d["energy"], d["gradient"], d["K"].toarray(),
