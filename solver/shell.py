@@ -211,10 +211,10 @@ class _Pattern:
         for block in blocks:
             entries = scatter[starts[block.start]:starts[block.stop]]
             touched[entries] = True
-            mine = np.flatnonzero(touched).astype(index)
-            touched[mine] = False
-            place[mine] = np.arange(len(mine), dtype=index)
-            self._blocks[block.start, block.stop] = mine, place[entries]
+            distinct = np.flatnonzero(touched).astype(index)
+            touched[distinct] = False
+            place[distinct] = np.arange(len(distinct), dtype=index)
+            self._blocks[block.start, block.stop] = distinct, place[entries]
         self.valid, self.per = valid, per
         self.indices = (uniq % shape[1]).astype(index)
         r = uniq // shape[1]
