@@ -8,7 +8,7 @@ buckling on the way. Each time progress stalls the solve moves to the next :clas
 2. while the landmarks are not reached, α is lowered tenfold, down to ``alpha_min`` (the mode's
    unless set), in ``edit`` mode not below :data:`SPREADING_ALPHA` yet;
 3. ``edit`` mode only, still while they are not reached: the cheap region of the bias widens by
-   :data:`~.locality.SPREAD` until it covers the mesh, then α is lowered on to ``alpha_min``
+   :data:`~.locality.SPREAD` until it covers the mesh, then α drops to ``alpha_min`` in one stage
    (the bias keeps the problem well posed), then β tenfold, down to ``beta_min``. A stage
    before a lower β also ends when the landmarks stop approaching (``gauss_newton.py``).
 
@@ -84,7 +84,10 @@ def relaxed(stage, settings, covers):
     alpha_min = settings.resolved("alpha_min")
     floor = max(alpha_min, SPREADING_ALPHA) if widening else alpha_min
     if stage.alpha > floor:
-        return replace(stage, alpha=max(stage.alpha / 10, floor))
+        # Once an edit's cheap region covers the mesh, its bias keeps the problem well posed:
+        # α goes to its floor in one stage instead of one per decade.
+        to_floor = edit and not widening and stage.alpha <= SPREADING_ALPHA
+        return replace(stage, alpha=floor if to_floor else max(stage.alpha / 10, floor))
     if edit:
         if widening:
             return replace(stage, spread=stage.spread * SPREAD)

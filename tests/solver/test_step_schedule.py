@@ -5,7 +5,7 @@ import numpy as np
 
 from plastic_deform.solver import Settings
 from plastic_deform.solver.api import MODE_DEFAULTS
-from plastic_deform.solver.continuation import first_stage, relaxed, resumed
+from plastic_deform.solver.continuation import Stage, first_stage, relaxed, resumed
 from plastic_deform.solver.reuse import Reuse, fingerprint
 from plastic_deform.solver.step_control import Step, TrustRegion
 
@@ -34,14 +34,19 @@ def test_an_edit_lowers_alpha_further_than_growth_unless_told():
 
     edit, grow = Settings(), Settings(mode="grow")
     assert floor(edit) == MODE_DEFAULTS["edit"]["alpha_min"] < floor(grow) == MODE_DEFAULTS["grow"]["alpha_min"]
-    # An edit widens its cheap region at the grow floor, and lowers α further once it covers.
+    # An edit widens its cheap region at the grow floor, and once it covers the mesh drops α to
+    # its floor in one stage (the bias keeps the problem well posed), not one stage per decade.
     stage, schedule = first_stage(edit, 0.01, 0.01), []
-    for _ in range(7):
+    for _ in range(6):
         schedule.append((stage.alpha, stage.spread, stage.beta))
         stage = relaxed(stage, edit, lambda spread: spread > 5)
     assert schedule == [(1e-6, 1, 0.1), (1e-7, 1, 0.1), (1e-8, 1, 0.1), (1e-8, 3, 0.1), (1e-8, 9, 0.1),
-                        (1e-9, 9, 0.1), (1e-10, 9, 0.1)]
+                        (1e-10, 9, 0.1)]
     assert (stage.alpha, stage.beta) == (1e-10, 0.01)
+    # Growth lowered below the spreading α by an explicit floor still goes a decade at a time.
+    grow_low = grow.replace(alpha_min=1e-10)
+    at_spreading = Stage(alpha=1e-8, beta=0.0, spread=1.0, thickness=0.01, final_thickness=0.01)
+    assert relaxed(at_spreading, grow_low, lambda spread: True).alpha == 1e-9
     assert floor(edit.replace(alpha_min=1e-7)) == floor(grow.replace(alpha_min=1e-7)) == 1e-7
     assert resumed(first_stage(edit, 0.01, 0.01), edit, alpha=1e-12).alpha == floor(edit)
 
