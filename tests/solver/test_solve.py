@@ -82,7 +82,10 @@ def test_cancel_before_start_leaves_the_mesh_unchanged():
 
 
 def test_warm_start_from_the_previous_plastic_state():
-    X, F, lm, d, fixed = pull_case()
+    # A pull whose result is a stable equilibrium: pulled 0.4 out, this grid ends at a saddle
+    # (the projected Newton step lowers E linearly there), which a warm start rightly leaves.
+    X, F, lm, _, fixed = pull_case()
+    d = X[lm] + [0.0, 0.3, 0.3]
     cold = solve(X, F, lm, d, fixed)
     warm = solve(X, F, lm, d, fixed, warm_start=cold.plastic)
     assert len(warm.iterations) < len(cold.iterations)
