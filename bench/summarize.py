@@ -7,11 +7,13 @@ The README table sits between the ``<!-- results -->`` and ``<!-- /results -->``
 """
 
 import json
+import subprocess
 import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-README = HERE.parent / "README.md"
+ROOT = HERE.parent
+README = ROOT / "README.md"
 README_MARKS = ("<!-- results -->", "<!-- /results -->")
 
 #: docs/design.md §11: peers measured on the shared cases (for the reference table).
@@ -326,18 +328,35 @@ def peer_markdown(results):
     return lines
 
 
+def solver_changed(git, current):
+    """Whether a row's ``git`` record ran another ``solver/`` than commit ``current``: a row from
+    an earlier commit whose successors touched only docs, tests or results is current. True when
+    git cannot tell (no repository, an unknown commit)."""
+    commit = git.get("commit")
+    if not commit or not current:
+        return True
+    if commit == current:
+        return False
+    try:
+        diff = subprocess.run(["git", "-C", str(ROOT), "diff", "--quiet", commit, current, "--",
+                               "solver"], capture_output=True, timeout=60)
+    except (OSError, subprocess.SubprocessError):
+        return True
+    return diff.returncode != 0
+
+
 def readme_markdown(results):
     """The README's short table: one row per case, ours beside the fastest peers (lines)."""
     lines = ["| case | mode | V | landmark error (paper) | s / it (paper) | "
              "changed surface: ours (ARAP, Lapl.) | volume | dH p99: ours (ARAP, Lapl.) "
              "| broken |", "|---|---|---|---|---|---|---|---|---|"]
-    # The newest run's commit is the current code's; a row from another is marked.
+    # The newest run's commit is the current code's; a row whose solver differs is marked.
     newest = max(results, key=lambda d: d.get("started") or "", default={})
     current = (newest.get("git") or {}).get("commit")
     older = False
     for d in results:
         case = d["case"]
-        if (d.get("git") or {}).get("commit") != current:
+        if solver_changed(d.get("git") or {}, current):
             case, older = case + " †", True
         if d.get("status") != "ok":
             lines.append(f"| {case} | - | {_f(d.get('n_vertices'))} | **{d.get('status')}** |"

@@ -112,3 +112,30 @@ def test_readme_table_marks_rows_from_an_earlier_commit():
     assert not summarize.readme_markdown([row("a", "new")])[-1].startswith("†")
     summary = summarize.summary_markdown([row("a", "new"), row("b", "old")])
     assert "new: a" in summary and "old: b" in summary
+
+
+def test_readme_table_does_not_mark_rows_whose_solver_is_unchanged(tmp_path, monkeypatch):
+    from bench import summarize
+
+    def git(*args):
+        out = subprocess.run(["git", "-C", str(tmp_path), *args], check=True, capture_output=True,
+                             text=True, env=dict(os.environ, GIT_AUTHOR_NAME="t", GIT_AUTHOR_EMAIL="t@t",
+                                                 GIT_COMMITTER_NAME="t", GIT_COMMITTER_EMAIL="t@t"))
+        return out.stdout.strip()
+
+    def commit(path, text):
+        (tmp_path / path).parent.mkdir(exist_ok=True)
+        (tmp_path / path).write_text(text)
+        git("add", "-A")
+        git("commit", "-q", "-m", path)
+        return git("rev-parse", "--short", "HEAD")
+
+    git("init", "-q")
+    solver_a = commit("solver/a.py", "1")
+    docs = commit("docs/a.md", "notes")            # a later commit that leaves solver/ alone
+    solver_b = commit("solver/a.py", "2")
+    monkeypatch.setattr(summarize, "ROOT", tmp_path)
+    assert not summarize.solver_changed({"commit": solver_a}, docs)
+    assert summarize.solver_changed({"commit": solver_a}, solver_b)
+    assert summarize.solver_changed({"commit": "unknown"}, docs)
+    assert summarize.solver_changed({}, docs)
