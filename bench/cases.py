@@ -43,6 +43,7 @@ class Case:
     description: str = ""                          # how the case is set up (for reports)
     points: list = None       # surface landmarks [(face, (w0, w1, w2))], one per target, or None
     #                           (then ``landmarks`` holds each point's heaviest corner)
+    regions: dict = None      # named vertex sets {name: (r,) int64} whose area change is reported
 
     @property
     def landmark_spec(self):
@@ -427,9 +428,11 @@ def _bunny_ears_case(degrees=30.0, stretch=1.5):
         f = front - (front @ a) * a                    # the front, normal to the chord
         f /= np.linalg.norm(f)
         targets.append(center + stretch * np.linalg.norm(chord) * (np.cos(t) * a + np.sin(t) * f))
+    left, right = _bunny_ears(V, F)
     return Case(
         name="bunny_ears", vertices=V, triangles=F, landmarks=tips, targets=np.array(targets),
         fixed=held, settings={}, ground_truth=None, paper_row=None,
+        regions={"left ear": left, "right ear": right},
         description=(f"Fig. 17l: libigl bunny.off, everything below the ears' bases held "
                      f"({len(held)} vertices); both ear tips {tips.tolist()} moved to {stretch}x "
                      f"their base-to-tip chord turned {degrees:g} degrees forward (bend and "
@@ -527,6 +530,19 @@ def gingerman_picks(V, F):
             "right_hand": right_hand, "torso": torso}
 
 
+HEAD_CUT = 0.75      # the gingerman's head is what lies above this fraction of its height
+
+
+def gingerman_head(V, F):
+    """The gingerman's head: the vertices above ``HEAD_CUT`` of the height (the arms end below
+    70%), one connected part."""
+    lo, hi = V.min(0), V.max(0)
+    parts = _components(F, len(V), np.flatnonzero(V[:, 1] > lo[1] + HEAD_CUT * (hi - lo)[1]))
+    if len(parts) != 1:
+        raise ValueError("gingerman head pick: not one part")
+    return parts[0]
+
+
 def _gingerman():
     V, F = load_mesh("smgp_course/woody-hi.off")
     p = gingerman_picks(V, F)
@@ -543,7 +559,7 @@ def _gingerman():
     targets = np.vstack([t_feet, t_rh, V[p["left_hand"]][None]])
     return Case(
         name="gingerman", vertices=V, triangles=F, landmarks=landmarks, targets=targets,
-        fixed=p["torso"], settings={}, ground_truth=None,
+        fixed=p["torso"], settings={}, ground_truth=None, regions={"head": gingerman_head(V, F)},
         paper_row=dict(PAPER_TABLE1["gingerman"], note="paper mesh 10139 V; woody-hi is coarser"),
         description=(f"Fig. 15 2D gingerman: smgp woody-hi.off (planar, z = 0); 5 torso vertices "
                      f"{p['torso'].tolist()} fixed; feet {feet} moved down by {drop:.1f} (legs "

@@ -413,6 +413,22 @@ def far_area_ratio(rest, deformed, triangles, landmarks, targets, fraction=1 / 3
             "faces": int(far.sum())}
 
 
+def region_area_ratio(rest, deformed, triangles, vertices):
+    """Area change of the region spanned by ``vertices`` (its faces: all three corners in it):
+    dict ``mean`` (mean per-face area ratio), ``total`` (deformed over rest area of the region)
+    and ``faces``. A limb lengthened 1.5x without widening gives 1.5 for both."""
+    inside = np.zeros(len(rest), bool)
+    inside[vertices] = True
+    faces = triangles[inside[triangles].all(axis=1)]
+    ar = np.linalg.norm(triangle_normals(rest, faces, False), axis=1)
+    ad = np.linalg.norm(triangle_normals(deformed, faces, False), axis=1)
+    ok = ar > 0
+    if not ok.any():
+        return {"mean": None, "total": None, "faces": 0}
+    return {"mean": float(np.mean(ad[ok] / ar[ok])), "total": float(ad[ok].sum() / ar[ok].sum()),
+            "faces": int(ok.sum())}
+
+
 def loose_part_drift(rest, deformed, triangles):
     """Per loose part (every connected part but the largest): the change of its mean distance
     to the largest part's vertices, in % of the rest diagonal (0: it kept its place on the

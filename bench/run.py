@@ -180,8 +180,8 @@ def quality(case, x):
     """All quality numbers of deformed vertices ``x`` (n, 3) on ``case`` (the same for our
     method and every peer): ``landmark_error_diag100`` {max, rms}, ``fixed_drift_diag100``
     (largest anchor displacement), ``metrics`` (dH statistics and log histogram, broken
-    triangles, self-intersections, area ratios, volume for closed meshes, dH of the ground
-    truth) and ``rms_to_ground_truth_percent_diag`` when the case has a ground truth."""
+    triangles, self-intersections, area ratios, the case's named regions' area ratios, volume
+    for closed meshes, dH of the ground truth) and ``rms_to_ground_truth_percent_diag`` when the case has a ground truth."""
     import numpy as np
 
     from bench import metrics as M
@@ -201,6 +201,9 @@ def quality(case, x):
         "far_area_ratio": M.far_area_ratio(rest, x, T, case.landmark_spec, case.targets),
         "loose_part_drift_diag100": M.loose_part_drift(rest, x, T),
     }
+    if case.regions:
+        mt["region_area_ratio"] = {name: M.region_area_ratio(rest, x, T, v)
+                                   for name, v in case.regions.items()}
     out = {"landmark_error_diag100": {"max": lm_max, "rms": lm_rms}, "fixed_drift_diag100": drift,
            "metrics": mt}
     if M.is_closed(T):

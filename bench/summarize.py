@@ -136,6 +136,7 @@ def summary_markdown(results):
                 lines.append(f"| {name} | " + " | ".join(_f(t.get(k)) for k in keys) + " |")
     lines += target_markdown(results)
     lines += local_markdown(results)
+    lines += region_markdown(results)
     lines += peer_markdown(results)
     lines += ["", "## Peers as measured for docs/design.md §11 (earlier, for reference)", "",
               "| case | ARAP (libigl) | Blender Laplacian Deform | ShapeOp |", "|---|---|---|---|"]
@@ -220,6 +221,31 @@ def local_markdown(results):
         lines.append(f"| {d['case']} | {mode} | " + " | ".join(cells)
                      + f" | {_f(max(drift)) if drift else '-'} |")
     return lines
+
+
+def region_markdown(results):
+    """One row per named region of a case (``Case.regions``): its mean per-face area ratio and
+    its total area ratio for each method."""
+    rows = []
+    for d in results:
+        if d.get("status") != "ok":
+            continue
+        byname = dict(_methods(d))
+        for region in (d.get("metrics") or {}).get("region_area_ratio") or {}:
+            cells = []
+            for m in METHOD_ORDER:
+                mt = (byname.get(m) or {}).get("metrics") or {}
+                r = (mt.get("region_area_ratio") or {}).get(region)
+                ok = byname.get(m, {}).get("status") in (None, "ok")
+                cells.append(f"{_f(r['mean'])} / {_f(r['total'])}" if r and ok else "-")
+            rows.append(f"| {d['case']} | {region} | " + " | ".join(cells) + " |")
+    if not rows:
+        return []
+    return ["", "## Named regions", "",
+            "Area ratio of a region's faces, deformed to rest: mean per face / of the whole "
+            "region (a limb lengthened 1.5x without widening: 1.5 / 1.5).", "",
+            "| case | region | " + " | ".join(METHOD_ORDER) + " |",
+            "|---|---|" + "---|" * len(METHOD_ORDER)] + rows
 
 
 def target_markdown(results):

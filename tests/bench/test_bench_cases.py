@@ -137,6 +137,10 @@ def test_bunny_ears():
         assert np.linalg.norm(moved) == pytest.approx(1.5 * np.linalg.norm(chord))
         turn = np.degrees(np.arccos(chord @ moved / np.linalg.norm(chord) / np.linalg.norm(moved)))
         assert turn == pytest.approx(30.0) and moved[0] < chord[0]  # turned 30 degrees, forward
+    ears = c.regions["left ear"], c.regions["right ear"]             # reported regions: the ears
+    assert V[ears[0], 2].mean() > V[ears[1], 2].mean() and not np.intersect1d(*ears).size
+    assert set(tips.tolist()) <= set(np.concatenate(ears).tolist())
+    assert np.isin(free, np.concatenate(ears)).all()                # every free vertex in one
 
 
 def test_registry():
@@ -214,6 +218,9 @@ def test_gingerman_setup():
     assert np.all(c.targets[:2, 1] < V[[lf, rf], 1] - 0.2 * np.ptp(V[:, 1]))    # feet down
     assert c.targets[2, 1] > V[rh, 1] + 0.1 * np.ptp(V[:, 1])                   # arm raised
     assert np.allclose(c.targets[3], V[lh])
+    head = c.regions["head"]                                         # reported region: the head
+    assert V[head, 1].max() == hi[1] and V[head, 1].min() > V[[rh, lh], 1].max()
+    assert np.ptp(V[head, 0]) < 0.5 * np.ptp(V[:, 0])                # no arm in it
 
 
 def test_beetle_setup():

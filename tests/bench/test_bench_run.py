@@ -139,3 +139,18 @@ def test_readme_table_does_not_mark_rows_whose_solver_is_unchanged(tmp_path, mon
     assert summarize.solver_changed({"commit": solver_a}, solver_b)
     assert summarize.solver_changed({"commit": "unknown"}, docs)
     assert summarize.solver_changed({}, docs)
+
+
+def test_summary_lists_each_named_region_for_every_method():
+    from bench import summarize
+
+    ear = {"left ear": {"mean": 2.15, "total": 2.2, "faces": 10}}
+    d = {"case": "ears", "status": "ok", "metrics": {"region_area_ratio": ear},
+         "peers": {"arap": {"status": "ok", "metrics": {"region_area_ratio":
+                                                        {"left ear": {"mean": 1.5, "total": 1.4}}}},
+                   "laplacian": {"status": "failed"}}}
+    lines = summarize.region_markdown([d, {"case": "plain", "status": "ok", "metrics": {}}])
+    rows = [line for line in lines if line.startswith("| ears |")]
+    assert rows == ["| ears | left ear | 2.15 / 2.2 | 1.5 / 1.4 | - | - | - |"]
+    assert not any(line.startswith("| plain |") for line in lines)
+    assert summarize.region_markdown([{"case": "plain", "status": "ok", "metrics": {}}]) == []

@@ -218,6 +218,19 @@ def test_area_ratio_stats():
     assert st["min"] == pytest.approx(2.25) and st["max"] == pytest.approx(2.25)
 
 
+def test_region_area_ratio_of_a_stretched_half_plate():
+    V, F = grid_plate(21)
+    right = np.flatnonzero(V[:, 0] >= 0.5)
+    X = V.copy()
+    X[right, 0] = 0.5 + 1.5 * (V[right, 0] - 0.5)         # the right half lengthened 1.5x
+    r = M.region_area_ratio(V, X, F, right)
+    assert r["mean"] == pytest.approx(1.5) and r["total"] == pytest.approx(1.5)
+    assert r["faces"] == 400                                 # only faces with all corners inside
+    whole = M.region_area_ratio(V, X, F, np.arange(len(V)))
+    assert whole["total"] == pytest.approx(1.25) and whole["faces"] == 800
+    assert M.region_area_ratio(V, X, F, [0])["faces"] == 0
+
+
 def test_self_intersection_speed_25k():
     import time
     V, F = icosphere(6)                        # 40962 V, 81920 F (well above 25k)
