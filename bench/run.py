@@ -181,7 +181,8 @@ def quality(case, x):
     method and every peer): ``landmark_error_diag100`` {max, rms}, ``fixed_drift_diag100``
     (largest anchor displacement), ``metrics`` (dH statistics and log histogram, broken
     triangles, self-intersections, area ratios, the case's named regions' area ratios, volume
-    for closed meshes, dH of the ground truth) and ``rms_to_ground_truth_percent_diag`` when the case has a ground truth."""
+    for closed meshes, dH of the ground truth) and ``rms_to_ground_truth_percent_diag`` when
+    the case has a ground truth."""
     import numpy as np
 
     from bench import metrics as M
