@@ -534,8 +534,8 @@ HEAD_CUT = 0.75      # the gingerman's head is what lies above this fraction of 
 
 
 def gingerman_head(V, F):
-    """The gingerman's head: the vertices above ``HEAD_CUT`` of the height (the arms end below
-    70%), one connected part."""
+    """The gingerman's head: the vertices above ``HEAD_CUT`` of the height (the raised hands
+    and the arms lie below it), one connected part."""
     lo, hi = V.min(0), V.max(0)
     parts = _components(F, len(V), np.flatnonzero(V[:, 1] > lo[1] + HEAD_CUT * (hi - lo)[1]))
     if len(parts) != 1:

@@ -382,11 +382,16 @@ def rms_to_ground_truth_percent_diag(vertices, ground_truth, rest_vertices):
     return float(100.0 * np.sqrt(d2.mean()) / bbox_diagonal(rest_vertices))
 
 
+def double_areas(rest, deformed, triangles):
+    """Twice the area of each triangle (m,) at rest and deformed."""
+    return (np.linalg.norm(triangle_normals(rest, triangles, False), axis=1),
+            np.linalg.norm(triangle_normals(deformed, triangles, False), axis=1))
+
+
 def area_ratio_stats(rest, deformed, triangles):
     """Per-triangle area ratio ``area_def / area_rest`` (m,): dict ``min, max, mean, std``
     (rest-degenerate triangles skipped). 1.5x growth gives 2.25 everywhere."""
-    ar = np.linalg.norm(triangle_normals(rest, triangles, False), axis=1)
-    ad = np.linalg.norm(triangle_normals(deformed, triangles, False), axis=1)
+    ar, ad = double_areas(rest, deformed, triangles)
     ok = ar > 0
     r = ad[ok] / ar[ok]
     return {"min": float(r.min()), "max": float(r.max()), "mean": float(r.mean()),
@@ -406,8 +411,7 @@ def far_area_ratio(rest, deformed, triangles, landmarks, targets, fraction=1 / 3
     centroids = rest[triangles].mean(axis=1)
     d = np.min(np.linalg.norm(centroids[:, None] - points[moved][None], axis=2), axis=1)
     far = d > fraction * bbox_diagonal(rest)
-    ar = np.linalg.norm(triangle_normals(rest, triangles, False), axis=1)
-    ad = np.linalg.norm(triangle_normals(deformed, triangles, False), axis=1)
+    ar, ad = double_areas(rest, deformed, triangles)
     far &= ar > 0
     return {"median": float(np.median(ad[far] / ar[far])) if far.any() else None,
             "faces": int(far.sum())}
@@ -420,8 +424,7 @@ def region_area_ratio(rest, deformed, triangles, vertices):
     inside = np.zeros(len(rest), bool)
     inside[vertices] = True
     faces = triangles[inside[triangles].all(axis=1)]
-    ar = np.linalg.norm(triangle_normals(rest, faces, False), axis=1)
-    ad = np.linalg.norm(triangle_normals(deformed, faces, False), axis=1)
+    ar, ad = double_areas(rest, deformed, faces)
     ok = ar > 0
     if not ok.any():
         return {"mean": None, "total": None, "faces": 0}

@@ -234,9 +234,9 @@ def region_markdown(results):
         for region in (d.get("metrics") or {}).get("region_area_ratio") or {}:
             cells = []
             for m in METHOD_ORDER:
-                mt = (byname.get(m) or {}).get("metrics") or {}
-                r = (mt.get("region_area_ratio") or {}).get(region)
-                ok = byname.get(m, {}).get("status") in (None, "ok")
+                result = byname.get(m) or {}
+                r = ((result.get("metrics") or {}).get("region_area_ratio") or {}).get(region)
+                ok = result.get("status") in (None, "ok")
                 cells.append(f"{_f(r['mean'])} / {_f(r['total'])}" if r and ok else "-")
             rows.append(f"| {d['case']} | {region} | " + " | ".join(cells) + " |")
     if not rows:
