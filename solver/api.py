@@ -276,7 +276,7 @@ class NormalizedProblem:
             messages.append(f"part {c} ({size} vertices) has no landmark or anchor: "
                             + (f"follows part {hosts[c]}" if c in hosts else "left in place"))
         self.locality = locality(X, topology.faces, W @ X, targets, settings.mode,
-                                 settings.falloff, protect)
+                                 settings.falloff, protect, is_anchor)
         # Vertices that cannot move: their input coordinates are returned bit for bit.
         self.stationary = fixed_mask.all(axis=1)
         for g in self.rigid:

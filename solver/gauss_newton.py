@@ -191,7 +191,8 @@ class GaussNewton:
         self.where = where = problem.locality
         self.free = where.free_dofs
         self.D_held = self.D * np.repeat(where.held, 6) + FROZEN * self.D * ~self.free
-        self._locality_key = fingerprint(where.distance, where.radii, where.held, where.frozen)
+        self._locality_key = fingerprint(where.distance, where.radii, where.held, where.frozen,
+                                         where.near)
         self.eq = Equilibrium(problem.shell, backend, timings, max_iters=settings.max_newton)
         self.stage = None
         self.enter(first_stage(settings, problem.thickness_start, problem.thickness))

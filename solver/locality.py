@@ -16,6 +16,17 @@ needs the whole part (bending a bar by its ends) still gets it, with the least c
 the pull. The near weight is not zero: a bent tube with no bias gets its axial strain more
 cheaply by necking.
 
+The near weight rises from ``W_NEAR`` to 1 as the anchors hold more of the surface (share h of
+the area whose vertices are all anchored, from ``HELD_LOW`` to ``HELD_HIGH``):
+
+    w_near = W_NEAR + (1 − W_NEAR) smoothstep((h − HELD_LOW) / (HELD_HIGH − HELD_LOW)).
+
+Anchors that hold most of the shape already say where it may change, and all of what is left is
+near the pull: a near weight of 1e-2 then leaves nothing that asks for the *least* change, and
+the path widens what it lengthens (bunny ears held at the head, pulled 1.5× longer, grew to
+2.2× their area, 1.27× across; with w_near = 1, 1.5–1.7×). Where the anchors hold little, the
+far bias keeps the rest of the shape and the near region must stay cheap.
+
 A *falloff* radius R makes the region hard: faces farther than R are frozen (their plastic DoFs
 stay at p0 exactly), the bias ramps up over [R/3, R] and does not spread. *Protect* weights (per
 vertex, in [0, 1]) add a bias that never relaxes: a face's weight ω (mean of its vertices)
@@ -38,6 +49,7 @@ W_NEAR = 1e-2           # relative bias where the artist pulls
 SPREAD = 3.0            # factor by which continuation widens the cheap region
 PULLED = 1e-3           # a landmark whose target is this far from its rest position is pulled
 PROTECT_BIAS = 10.0     # protect bias per unit of ω / (1 − ω), relative to the landmark term
+HELD_LOW, HELD_HIGH = 0.5, 0.9   # anchored share of the area over which w_near rises to 1
 
 
 def smoothstep(t):
@@ -52,13 +64,14 @@ class Locality:
     ``distance`` (m,): of each face from the pulled landmarks, or None when the bias is uniform
     (``grow``); ``radii`` (r0, r1) of the ramp; ``spreads``: whether continuation may widen it;
     ``held`` (m,): a bias of its own that never relaxes (protect); ``frozen`` (m,) bool: faces
-    whose plastic DoFs stay at p0.
+    whose plastic DoFs stay at p0; ``near``: the relative bias w_near at the pull.
     """
     distance: np.ndarray
     radii: tuple
     spreads: bool
     held: np.ndarray
     frozen: np.ndarray
+    near: float = W_NEAR
 
     @property
     def free_dofs(self):
@@ -70,7 +83,7 @@ class Locality:
         if self.distance is None:
             return np.ones(len(self.frozen))
         r0, r1 = self.radii
-        return smoothstep((self.distance - r0 * spread) / ((r1 - r0) * spread)) + W_NEAR
+        return smoothstep((self.distance - r0 * spread) / ((r1 - r0) * spread)) + self.near
 
     def covers(self, spread):
         """True once the cheap region at ``spread`` reaches every face: widening is done."""
@@ -91,6 +104,14 @@ def face_distances(X, faces, points):
 
     centroids = X[faces].mean(axis=1)
     return cKDTree(points).query(centroids)[0]
+
+
+def near_weight(X, faces, anchored):
+    """w_near of the module docstring from the anchored vertices (n,) bool."""
+    area = np.linalg.norm(np.cross(X[faces[:, 1]] - X[faces[:, 0]], X[faces[:, 2]] - X[faces[:, 0]]),
+                          axis=1)
+    held = area[anchored[faces].all(axis=1)].sum() / max(area.sum(), 1e-300)
+    return W_NEAR + (1.0 - W_NEAR) * float(smoothstep((held - HELD_LOW) / (HELD_HIGH - HELD_LOW)))
 
 
 def face_protection(faces, protect):
@@ -124,11 +145,11 @@ def check_protect(n_vertices, protect):
     return weights
 
 
-def locality(X, faces, rest, targets, mode, falloff, protect):
+def locality(X, faces, rest, targets, mode, falloff, protect, anchored=None):
     """The :class:`Locality` of a solve on the normalized mesh (diagonal 1).
 
     X (n, 3), faces (m, 3), the landmarks' rest positions (k, 3) with targets (k, 3); mode "edit" or "grow";
-    falloff R (0 = everywhere); protect (n,) weights in [0, 1].
+    falloff R (0 = everywhere); protect (n,) weights in [0, 1]; anchored (n,) bool or None.
     """
     frozen, d = np.zeros(len(faces), bool), None
     pulled = pulled_landmarks(rest, targets)
@@ -141,4 +162,5 @@ def locality(X, faces, rest, targets, mode, falloff, protect):
     omega = face_protection(faces, protect)
     frozen |= omega >= 1.0
     held = np.where(frozen, 0.0, PROTECT_BIAS * omega / np.maximum(1.0 - omega, 1e-12))
-    return Locality(d if mode == "edit" else None, radii, falloff == 0, held, frozen)
+    near = W_NEAR if anchored is None else near_weight(X, faces, anchored)
+    return Locality(d if mode == "edit" else None, radii, falloff == 0, held, frozen, near)

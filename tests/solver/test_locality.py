@@ -5,7 +5,7 @@ import pytest
 
 from plastic_deform.solver import Settings, SolverError, solve
 from plastic_deform.solver.linalg import rodrigues
-from plastic_deform.solver.locality import W_NEAR, locality, smoothstep
+from plastic_deform.solver.locality import HELD_HIGH, HELD_LOW, W_NEAR, locality, smoothstep
 from plastic_deform.solver.plasticity import identity_plasticity
 
 from solver_meshes import flat_grid, grid, icosphere
@@ -76,6 +76,25 @@ def test_falloff_freezes_the_plastic_state_outside_the_radius():
     inside = ~where.frozen
     np.testing.assert_allclose(where.relaxed()[inside] - W_NEAR,
                                smoothstep((d[inside] - radius / 3) / (2 * radius / 3)), atol=1e-12)
+
+
+@pytest.mark.parametrize("columns", [0, 4, 7, 9, 10])
+def test_near_pull_bias_rises_as_anchors_hold_more_of_the_surface(columns):
+    # A strip of 10 unit squares whose first ``columns`` squares are anchored: that share of
+    # its area is held. Below HELD_LOW the near weight is W_NEAR bit for bit; it rises smoothly
+    # to 1 at HELD_HIGH.
+    V, F = flat_grid(10, 1)
+    tip = int(np.argmax(V[:, 0] + V[:, 1]))
+    target = V[[tip]] + [1.0, 0.0, 0.0]
+    anchored = V[:, 0] <= columns
+    diag = np.linalg.norm(np.ptp(V, axis=0))
+    where = locality(V / diag, F, V[[tip]] / diag, target / diag, "edit", 0.0, np.zeros(len(V)),
+                     anchored)
+    share = columns / 10
+    expected = W_NEAR + (1 - W_NEAR) * smoothstep((share - HELD_LOW) / (HELD_HIGH - HELD_LOW))
+    assert where.near == pytest.approx(expected, abs=1e-12)
+    assert (where.near == W_NEAR) == (share <= HELD_LOW)
+    assert where.relaxed().min() == pytest.approx(expected, abs=1e-12)   # at the pulled tip
 
 
 def test_protected_region_keeps_its_plastic_state_and_partial_weights_resist():

@@ -85,12 +85,15 @@ def test_fig10_one_landmark_lengthens_the_beetle_without_ballooning():
 
 
 @needs_meshes
-def test_fig17l_both_ears_bend_and_stretch():
-    # Both tips to 1.5x their chord turned 30 degrees forward, the body held: the ears must grow.
+def test_fig17l_both_ears_bend_and_stretch_without_widening():
+    # Both tips to 1.5x their chord turned 30 degrees forward, the body held: the ears must grow,
+    # lengthwise. With the near-pull bias of a mostly free mesh (1e-2) they also widened, to a
+    # mean area ratio of 2.15 and 2.25.
     case, r, _ = reaches_its_landmarks("bunny_ears")
-    ears = np.isin(case.triangles, np.setdiff1d(np.arange(case.n_vertices), case.fixed)).any(1)
-    grown = M.area_ratio_stats(case.vertices, r.vertices, case.triangles[ears])
-    assert grown["mean"] >= 1.5, grown
+    for name, ear in case.regions.items():
+        grown = M.region_area_ratio(case.vertices, r.vertices, case.triangles, ear)
+        assert 1.3 <= grown["mean"] <= 1.8, (name, grown)
+    assert M.self_intersections(r.vertices, case.triangles) == 0
 
 
 def test_fig9_promise_an_ear_pull_on_suzanne_keeps_the_rest_of_the_head():
