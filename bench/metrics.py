@@ -370,9 +370,55 @@ def volume(vertices, triangles):
     return float(np.einsum("ij,ij->i", x[t[:, 0]], np.cross(x[t[:, 1]], x[t[:, 2]])).sum() / 6.0)
 
 
+def boundary_caps(triangles):
+    """Triangles (c, 3) that close every hole: for each boundary edge a -> b (an edge no face
+    has as b -> a) the cap (centre, b, a), centre = a new vertex per boundary loop, numbered
+    from ``triangles.max() + 1`` in loop order. Returns (caps, loops): loops a list of vertex
+    index arrays, each in the order of its directed boundary edges."""
+    t = np.asarray(triangles, dtype=np.int64)
+    e = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
+    n = int(t.max()) + 1
+    code, reverse = e[:, 0] * n + e[:, 1], e[:, 1] * n + e[:, 0]
+    boundary = e[~np.isin(code, reverse)]
+    outgoing = {}
+    for a, b in boundary:
+        outgoing.setdefault(int(a), []).append(int(b))
+    loops, caps = [], []
+    for start in list(outgoing):
+        while outgoing.get(start):
+            loop, v = [start], outgoing[start].pop()
+            while v != start:          # each boundary edge is used once, so every walk closes
+                loop.append(v)
+                v = outgoing[v].pop()
+            centre = n + len(loops)
+            caps += [(centre, loop[(i + 1) % len(loop)], loop[i]) for i in range(len(loop))]
+            loops.append(np.array(loop))
+    return np.array(caps, dtype=np.int64).reshape(-1, 3), loops
+
+
+def capped_volume(vertices, triangles):
+    """:func:`volume` of the mesh with each hole closed by a fan from its boundary loop's
+    centroid (:func:`boundary_caps`); the plain volume for a closed mesh."""
+    x = np.asarray(vertices, dtype=np.float64)
+    caps, loops = boundary_caps(triangles)
+    if not loops:
+        return volume(x, triangles)
+    centres = np.array([x[loop].mean(axis=0) for loop in loops])
+    full = np.vstack([x[:int(np.max(triangles)) + 1], centres])
+    return volume(full, np.vstack([triangles, caps]))
+
+
+def encloses_volume(vertices, triangles, fraction=1e-2):
+    """Whether the mesh encloses a volume worth comparing: closed, or capped at least
+    ``fraction`` of its bounding-box diagonal cubed (a sheet, flat or bumpy, encloses next to
+    none, and its change is noise)."""
+    return is_closed(triangles) or \
+        abs(capped_volume(vertices, triangles)) >= fraction * bbox_diagonal(vertices) ** 3
+
+
 def relative_volume_change(rest, deformed, triangles):
-    """``volume(deformed) / volume(rest) - 1`` (closed meshes; 1.5x growth gives 2.375)."""
-    return volume(deformed, triangles) / volume(rest, triangles) - 1.0
+    """``capped_volume(deformed) / capped_volume(rest) - 1`` (1.5x growth gives 2.375)."""
+    return capped_volume(deformed, triangles) / capped_volume(rest, triangles) - 1.0
 
 
 def rms_to_ground_truth_percent_diag(vertices, ground_truth, rest_vertices):

@@ -207,10 +207,11 @@ def quality(case, x):
                                    for name, v in case.regions.items()}
     out = {"landmark_error_diag100": {"max": lm_max, "rms": lm_rms}, "fixed_drift_diag100": drift,
            "metrics": mt}
-    if M.is_closed(T):
-        mt["volume_rest"] = M.volume(rest, T)
-        mt["volume"] = M.volume(x, T)
+    if M.encloses_volume(rest, T):     # open meshes with their holes capped (metrics.py)
+        mt["volume_rest"] = M.capped_volume(rest, T)
+        mt["volume"] = M.capped_volume(x, T)
         mt["relative_volume_change"] = M.relative_volume_change(rest, x, T)
+        mt["volume_capped"] = not M.is_closed(T)
     if case.ground_truth is not None:
         out["rms_to_ground_truth_percent_diag"] = M.rms_to_ground_truth_percent_diag(
             x, case.ground_truth, rest)

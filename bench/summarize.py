@@ -199,8 +199,10 @@ def local_markdown(results):
     lines = ["", "## What each method changed", "",
              "Changed surface = share of faces whose area changed by more than 5%; far area = "
              "median area ratio of the faces farther than 1/3 of the diagonal from every pulled "
-             "landmark (1: the rest of the shape kept its size); loose parts = largest change "
-             "of a loose part's distance to the surface, % of the diagonal.", "",
+             "landmark (1: the rest of the shape kept its size); vol = change of the enclosed "
+             "volume (an open mesh with each hole capped by a fan from its centroid; - for a "
+             "sheet); loose parts = largest change of a loose part's distance to the surface, "
+             "% of the diagonal.", "",
              "| case | mode | " + " | ".join(f"{m}: changed / far area / vol" for m in METHOD_ORDER)
              + " | loose parts (ours) |", "|---|---|" + "---|" * (len(METHOD_ORDER) + 1)]
     for d in results:

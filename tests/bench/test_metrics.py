@@ -32,6 +32,25 @@ def test_volume_cube_and_tetra_exact():
     assert M.is_closed(F) and not M.is_closed(F[1:])
 
 
+def test_capped_volume_closes_each_hole_from_its_centroid():
+    V, F = unit_cube()
+    lidless = F[2:]                                   # the bottom face (z = 0) removed
+    caps, loops = M.boundary_caps(lidless)
+    assert len(loops) == 1 and sorted(loops[0]) == [0, 1, 2, 3] and len(caps) == 4
+    for shift in (0.0, 5.0):                          # capped, the volume is origin-independent
+        assert M.capped_volume(V + shift, lidless) == pytest.approx(1.0, abs=1e-12)
+    assert M.capped_volume(V, F) == M.volume(V, F)    # closed: nothing to cap
+    # An open tube of n-gon rings: the prism of the n-gon, both ends capped.
+    n, length, radius = 32, 4.0, 0.5
+    V, F = open_tube(rings=9, segments=n, length=length, radius=radius)
+    assert len(M.boundary_caps(F)[1]) == 2
+    prism = n / 2 * radius ** 2 * np.sin(2 * np.pi / n) * length
+    assert M.capped_volume(V, F) == pytest.approx(prism, rel=1e-12)
+    assert M.encloses_volume(V, F)
+    assert M.relative_volume_change(V, 1.5 * V, F) == pytest.approx(1.5 ** 3 - 1)
+    assert not M.encloses_volume(*grid_plate(5))      # a sheet encloses nothing worth comparing
+
+
 def test_sphere_mean_curvature_is_one_over_r():
     for r in (1.0, 3.0):
         V, F = icosphere(3, r)
