@@ -95,7 +95,7 @@ class Settings:
     max_newton: int = 60               # Newton iterations for the first equilibrium
     trial_newton: int = 12             # ... for each trial step (warm-started from the predictor)
     cg_max_iters: int = 200
-    cg_tolerance: float = 1e-4         # relative residual of the LM step's CG when J is not formed
+    cg_tolerance: float = 1e-3         # relative residual of the LM step's CG when J is not formed
     damping: float = 1e-4              # initial Levenberg–Marquardt μ (in the smoothness metric)
     damping_l2: float = None           # weight of |p|² in that metric (None: the mode's)
     max_displacement: float = 0.25     # largest predicted vertex move per iteration (trust region)

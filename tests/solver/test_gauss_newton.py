@@ -8,7 +8,7 @@ import scipy.sparse.linalg as spla
 from plastic_deform.solver import Settings
 from plastic_deform.solver.api import prepare
 from plastic_deform.solver.backend import PythonBackend
-from plastic_deform.solver.gauss_newton import State
+from plastic_deform.solver.gauss_newton import EXPLICIT_CG_TOLERANCE, State
 from plastic_deform.solver.step_control import SplitFactor
 from plastic_deform.solver.plasticity import identity_plasticity
 
@@ -65,11 +65,13 @@ def test_split_regularizer_factor_solves_the_full_system():
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_explicit_jacobian_step_equals_the_implicit_one(name):
     """Few landmarks: J formed by one multi-RHS solve, Woodbury preconditioner; same step as the
-    matrix-free one, in fewer CG products."""
+    matrix-free one, in fewer CG products (both solved to the explicit path's tolerance: the
+    default truncates the matrix-free step sooner)."""
     X, F = grid(6, bump=0.3, jitter=0.2)
     lm = np.array(CASES[name]["landmarks"])
     targets = X[lm] + np.random.default_rng(3).normal(scale=0.2, size=(len(lm), 3))
-    setup = prepare(X, F, lm, targets, CASES[name]["fixed"], Settings(mode="grow", beta=1e-4))
+    setup = prepare(X, F, lm, targets, CASES[name]["fixed"],
+                    Settings(mode="grow", beta=1e-4, cg_tolerance=EXPLICIT_CG_TOLERANCE))
     gn, pb = setup.gn, setup.problem
     p = (identity_plasticity(len(F)) + 0.02 * np.random.default_rng(4).standard_normal((len(F), 6))).ravel()
     eq = gn.equilibrium(p, pb.X)
