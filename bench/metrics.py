@@ -371,15 +371,15 @@ def volume(vertices, triangles):
 
 
 def boundary_caps(triangles):
-    """Triangles (c, 3) that close every hole: for each boundary edge a -> b (an edge no face
-    has as b -> a) the cap (centre, b, a), centre = a new vertex per boundary loop, numbered
+    """Triangles (c, 3) that close every hole: for each boundary edge a -> b (an edge of one
+    triangle only) the cap (centre, b, a), centre = a new vertex per boundary loop, numbered
     from ``triangles.max() + 1`` in loop order. Returns (caps, loops): loops a list of vertex
     index arrays, each in the order of its directed boundary edges."""
     t = np.asarray(triangles, dtype=np.int64)
-    e = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
+    e = np.concatenate([t[:, [1, 2]], t[:, [2, 0]], t[:, [0, 1]]])   # in the order of _edges
+    _, inv, counts = _edges(t)
+    boundary = e[counts[inv] == 1]
     n = int(t.max()) + 1
-    code, reverse = e[:, 0] * n + e[:, 1], e[:, 1] * n + e[:, 0]
-    boundary = e[~np.isin(code, reverse)]
     outgoing = {}
     for a, b in boundary:
         outgoing.setdefault(int(a), []).append(int(b))

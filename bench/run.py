@@ -180,8 +180,8 @@ def quality(case, x):
     """All quality numbers of deformed vertices ``x`` (n, 3) on ``case`` (the same for our
     method and every peer): ``landmark_error_diag100`` {max, rms}, ``fixed_drift_diag100``
     (largest anchor displacement), ``metrics`` (dH statistics and log histogram, broken
-    triangles, self-intersections, area ratios, the case's named regions' area ratios, volume
-    for closed meshes, dH of the ground truth) and ``rms_to_ground_truth_percent_diag`` when
+    triangles, self-intersections, area ratios, the case's named regions' area ratios, the
+    enclosed volume (holes capped; none for a sheet), dH of the ground truth) and ``rms_to_ground_truth_percent_diag`` when
     the case has a ground truth."""
     import numpy as np
 
