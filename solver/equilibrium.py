@@ -32,8 +32,13 @@ SETTLED = 2e-8
 SETTLED_STEP = 1e-6
 #: A full exact Newton step whose decrement was at most this (relative) leaves x so close to x̃
 #: that the next decrement is far below :data:`CONVERGED` (quadratic convergence): it is
-#: confirmed by a chord step with that step's factor (a gradient, no K) instead of a Newton step.
+#: confirmed by a chord step with that step's factor (a gradient, no K) instead of a Newton step
+#: ...
 CONFIRM = 1e-6
+#: ... when it moved no coordinate more than this (diagonal 1): the sensitivity then uses K from
+#: before the step. The largest bound that kept the buckling tube (Fig. 17, arch) on its path
+#: (1e-4 did not: it took 31 iterations instead of 21, with twice the failed trials).
+CONFIRM_STEP = 1e-5
 
 
 @dataclass(frozen=True)
@@ -276,7 +281,8 @@ class Equilibrium:
                 factor, converged = exact, True    # K and B of x before that last small step
                 self.timings.count("settled")
                 break
-            if exact is not None and step == 1.0 and -slope <= CONFIRM * abs(E0):
+            if (exact is not None and step == 1.0 and -slope <= CONFIRM * abs(E0)
+                    and np.abs(dx).max() <= CONFIRM_STEP):
                 confirmed = self._chord_step(x, plastic, exact)
                 if confirmed is not None:
                     (x, d), factor, converged = confirmed, exact, True   # B at x, K one step back

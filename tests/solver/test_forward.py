@@ -142,17 +142,17 @@ def test_a_settled_newton_solve_passes_the_convergence_test_it_skips(monkeypatch
 
 
 def test_a_newton_solve_confirms_its_last_step_with_a_chord_step(monkeypatch):
-    """Once a full Newton step had a decrement below CONFIRM, the next iterate is checked by a
-    chord step with that step's factor (a gradient, no K): the solve factors one K fewer than
-    the one confirmed by Newton, its result passes the Newton-decrement test with a fresh K,
-    matches Newton's, and its B on first use is B at x̃."""
+    """Once a full Newton step had a decrement below CONFIRM (and moved little), the next iterate
+    is checked by a chord step with that step's factor (a gradient, no K): the solve factors one
+    K fewer than the one confirmed by Newton, its result passes the Newton-decrement test with
+    a fresh K, matches Newton's, and its B on first use is B at x̃."""
     from plastic_deform.solver import equilibrium
 
     X, F = grid(7, bump=0.3, jitter=0.2)
     rng = np.random.default_rng(3)
     p = identity_plasticity(len(F))
     p[:, :3] += 0.01 * rng.standard_normal((len(F), 3))
-    nudged = p + 3e-2 * rng.standard_normal(p.shape)
+    nudged = p + 3e-3 * rng.standard_normal(p.shape)
     runs = []
     for confirm in (equilibrium.CONFIRM, 0.0):
         monkeypatch.setattr(equilibrium, "CONFIRM", confirm)
