@@ -36,8 +36,8 @@ SETTLED_STEP = 1e-6
 #: ...
 CONFIRM = 1e-6
 #: ... when it moved no coordinate more than this (diagonal 1): the sensitivity then uses K from
-#: before the step. The largest bound that kept the buckling tube (Fig. 17, arch) on its path
-#: (1e-4 did not: it took 31 iterations instead of 21, with twice the failed trials).
+#: before the step. The largest bound that kept the buckling tube (the Fig. 8 arch case) on
+#: its path (with 1e-4 it took 32 iterations instead of 21).
 CONFIRM_STEP = 1e-5
 
 
