@@ -30,15 +30,6 @@ SETTLED = 2e-8
 #: ... and moves no coordinate more than this (diagonal 1): K and B from before the step are
 #: then those at x̃ to that much. Larger steps changed the path of a buckling case (1% of its size).
 SETTLED_STEP = 1e-6
-#: A full exact Newton step whose decrement was at most this (relative) leaves x so close to x̃
-#: that the next decrement is far below :data:`CONVERGED` (quadratic convergence): it is
-#: confirmed by a chord step with that step's factor (a gradient, no K) instead of a Newton step
-#: ...
-CONFIRM = 1e-6
-#: ... when it moved no coordinate more than this (diagonal 1): the sensitivity then uses K from
-#: before the step. The largest bound that kept the buckling tube (the Fig. 8 arch case) on
-#: its path (with 1e-4 it took 32 iterations instead of 21).
-CONFIRM_STEP = 1e-5
 
 
 @dataclass(frozen=True)
@@ -281,13 +272,6 @@ class Equilibrium:
                 factor, converged = exact, True    # K and B of x before that last small step
                 self.timings.count("settled")
                 break
-            if (exact is not None and step == 1.0 and -slope <= CONFIRM * abs(E0)
-                    and np.abs(dx).max() <= CONFIRM_STEP):
-                confirmed = self._chord_step(x, plastic, exact)
-                if confirmed is not None:
-                    (x, d), factor, converged = confirmed, exact, True   # B at x, K one step back
-                    self.timings.count("confirmed")
-                    break
         result = EquilibriumResult(x, converged, it)
         if need_sensitivity and converged:
             # The sensitivity solve needs the exact K and B at x̃: those of the last Newton step
@@ -311,22 +295,13 @@ class Equilibrium:
                 and abs(E0 - E + 0.5 * slope) <= -0.05 * slope)
 
     def _chord(self, x, plastic, factor, B):
-        """x̃ from x by one :meth:`_chord_step` with the ``factor`` of K at a nearby
-        equilibrium, or None. A small drag's linear predictor lands there: the factorization and
+        """x̃ from x by one step with the ``factor`` of K at a nearby equilibrium (a chord step:
+        the gradient at x is assembled, no K), when that step passes Newton's convergence test
+        or settles (its energy change matches the quadratic model, so that K is right along
+        it); else None. A small drag's linear predictor lands there: the factorization and
         Hessian assembly of a Newton step are skipped. The result keeps that factor and ``B``
         as its sensitivity; they are the exact K and B of x̃ to within the distance of the two
         equilibria, and the outer loop's ratio test absorbs the difference."""
-        step = self._chord_step(x, plastic, factor)
-        if step is None:
-            return None
-        self.timings.count("chord")
-        return EquilibriumResult(step[0], True, 0, factor, {"B": B})
-
-    def _chord_step(self, x, plastic, factor):
-        """(x + dx, the derivatives at x) for the chord step dx = −F⁻¹ g with the ``factor`` F of
-        a K near x (the gradient g at x is assembled, no K), when that step passes Newton's
-        convergence test or settles (its energy change matches the quadratic model, so that K
-        is right along it); else None."""
         d = self._derivatives(x, plastic, hessian=False)
         g, E0 = d["gradient"], d["energy"]
         dx = -factor.solve(g)
@@ -339,7 +314,8 @@ class Equilibrium:
             self.timings.add("line_search", t0)
             if not settles:
                 return None
-        return x_new, d
+        self.timings.count("chord")
+        return EquilibriumResult(x_new, True, 0, factor, {"B": B})
 
     def _direction(self, x, plastic, d, projected):
         """Newton direction for K of ``d`` and the exact K's factor (None when projected); falls

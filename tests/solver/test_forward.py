@@ -118,7 +118,6 @@ def test_a_settled_newton_solve_passes_the_convergence_test_it_skips(monkeypatch
     runs = []
     for settled in (equilibrium.SETTLED, 0.0):
         monkeypatch.setattr(equilibrium, "SETTLED", settled)
-        monkeypatch.setattr(equilibrium, "CONFIRM", 0.0)        # the full solve confirms by Newton
         shell, eq = build(X, F, anchors=[0, 6, 48])
         start = eq.solve(X, shell.forms(p)).x
         eq.timings.clear()
@@ -141,50 +140,12 @@ def test_a_settled_newton_solve_passes_the_convergence_test_it_skips(monkeypatch
     assert np.abs(B_fast - B_x).max() <= 1e-5 * np.abs(B_x).max()
 
 
-def test_a_newton_solve_confirms_its_last_step_with_a_chord_step(monkeypatch):
-    """Once a full Newton step had a decrement below CONFIRM (and moved little), the next iterate
-    is checked by a chord step with that step's factor (a gradient, no K): the solve factors one
-    K fewer than the one confirmed by Newton, its result passes the Newton-decrement test with
-    a fresh K, matches Newton's, and its B on first use is B at x̃."""
-    from plastic_deform.solver import equilibrium
-
-    X, F = grid(7, bump=0.3, jitter=0.2)
-    rng = np.random.default_rng(3)
-    p = identity_plasticity(len(F))
-    p[:, :3] += 0.01 * rng.standard_normal((len(F), 3))
-    nudged = p + 3e-3 * rng.standard_normal(p.shape)
-    runs = []
-    for confirm in (equilibrium.CONFIRM, 0.0):
-        monkeypatch.setattr(equilibrium, "CONFIRM", confirm)
-        shell, eq = build(X, F, anchors=[0, 6, 48])
-        start = eq.solve(X, shell.forms(p)).x
-        eq.timings.clear()
-        plastic = shell.forms(nudged)
-        result = eq.solve(start, plastic)
-        assert result.converged
-        runs.append((result, dict(eq.timings)))
-    (fast, t_fast), (full, t_full) = runs
-    assert t_fast.get("confirmed_count", 0) == 1 and "confirmed_count" not in t_full
-    assert t_fast["factorization_count"] == t_full["factorization_count"] - 1
-    d = shell.derivatives(fast.x, plastic)
-    g = d["gradient"]
-    assert g @ np.linalg.solve(d["K"].toarray(), g) <= 2e-10 * abs(d["energy"])
-    gap = np.abs(fast.x - full.x).max()
-    assert gap <= 1e-9 * np.linalg.norm(np.ptp(X, axis=0)), gap
-    assert callable(fast.derivs["B"])
-    B_fast, B_x = fast.derivs["B"]().toarray(), shell.derivatives(fast.x, plastic, mixed=True)["B"].toarray()
-    assert np.abs(B_fast - B_x).max() <= 1e-6 * np.abs(B_x).max()
-
-
 @pytest.mark.parametrize("nudge", [2e-7, 3e-2])
-def test_a_chord_step_with_a_nearby_factor_ends_the_solve_only_at_the_equilibrium(nudge, monkeypatch):
+def test_a_chord_step_with_a_nearby_factor_ends_the_solve_only_at_the_equilibrium(nudge):
     """A slightly changed plastic state (a live drag) is at its equilibrium after one step with
     the factor of K at the last one: no K is assembled or factored, and the result passes the
     Newton-decrement test with a fresh K and matches Newton's. A larger change is not: Newton
     runs from the same start and ends where it ends without the chord."""
-    from plastic_deform.solver import equilibrium
-
-    monkeypatch.setattr(equilibrium, "CONFIRM", 0.0)   # Newton to the end, the chord aside
     X, F = grid(7, bump=0.3, jitter=0.2)
     rng = np.random.default_rng(3)
     p = identity_plasticity(len(F))
