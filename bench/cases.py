@@ -492,7 +492,8 @@ def _tube():
 
 
 # -------------------------------------------------------------------------------------------
-# Figure cases: gingerman (Fig. 15), beetle (Fig. 10), checkerboard (Fig. 13), armadillo
+# Figure cases: gingerman (Fig. 15), beetle (Fig. 10, two setups), checkerboard (Fig. 13),
+# armadillo
 # -------------------------------------------------------------------------------------------
 
 def _rot_z(points, center, degrees):
@@ -594,8 +595,10 @@ def beetle_picks(V):
     """Picks on the decimated beetle (length along z, +y up, width along x; the front is +z:
     the roof peak is behind the middle and the long flat hood slopes down towards +z).
 
-    - Hood landmark: among vertices near the symmetry plane (|x| < 3% of the width) in the front
-      part (z between 60% and 85% of the length), the highest one (max y).
+    - Landmark: among vertices near the symmetry plane (|x| < 3% of the width) in the front
+      part (z between 60% and 85% of the length), the highest one (max y). That is the top of
+      the windshield (z 0.61), where the roof starts, not the bonnet: :func:`beetle_fig10_picks`
+      is the paper's setup.
     - Fixed: the rear (z < z_min + 20% of the length) and the sides of the cabin (|x| > 90% of
       the half width and z below the middle + 10% of the length).
     """
@@ -623,7 +626,49 @@ def _beetle():
                        "decimated to 3000 triangles"),
         description=(f"Fig. 10 beetle lengthened: libigl beetle.off decimated to {len(F)} "
                      f"triangles ({len(V)} V); rear 20% and cabin sides fixed ({len(fixed)}); "
-                     f"hood vertex {hood} moved forward by 25% of the car length."),
+                     f"windshield-top vertex {hood} moved forward by 25% of the car length."),
+    )
+
+
+def beetle_fig10_picks(V):
+    """The paper's Fig. 10 setup on the decimated beetle (axes as in :func:`beetle_picks`):
+    "a vertex on the engine hood is moved as landmark to lengthen the car. We also constrain the
+    front window to same location" (Table 1: 56 landmarks on the paper's 941 vertices).
+
+    - Hood landmark: among vertices near the symmetry plane (|x| < 3% of the width) on the
+      bonnet (z between 75% and 85% of the length), the highest one.
+    - Window landmarks, held at rest: the vertices with z between 55% and 70% of the length
+      above 65% of the height (the bonnet ends at 62% of the height, the roof starts at 93%).
+    - Fixed: as :func:`beetle_picks` (the rear and the sides of the cabin).
+
+    Returns (hood, window, fixed)."""
+    lo, hi = V.min(0), V.max(0)
+    ext = hi - lo
+    zr, yr = (V[:, 2] - lo[2]) / ext[2], (V[:, 1] - lo[1]) / ext[1]
+    mid = np.abs(V[:, 0] - (lo[0] + hi[0]) / 2) < 0.03 * ext[0]
+    bonnet = np.flatnonzero(mid & (zr > 0.75) & (zr < 0.85))
+    hood = int(bonnet[np.argmax(V[bonnet, 1])])
+    window = np.flatnonzero((zr > 0.55) & (zr < 0.70) & (yr > 0.65))
+    _, fixed = beetle_picks(V)
+    return hood, window, np.setdiff1d(fixed, window)
+
+
+def _beetle_fig10():
+    V, F = beetle_mesh(3000)
+    hood, window, fixed = beetle_fig10_picks(V)
+    length = float(np.ptp(V[:, 2]))
+    landmarks = np.concatenate([[hood], window]).astype(np.int64)
+    targets = V[landmarks].copy()
+    targets[0, 2] += 0.25 * length
+    return Case(
+        name="beetle_fig10", vertices=V, triangles=F, landmarks=landmarks, targets=targets,
+        fixed=fixed, settings={}, ground_truth=None,
+        paper_row=dict(PAPER_TABLE1["beetle"], note="paper mesh 941 V, 56 landmarks; ours = "
+                       "libigl beetle decimated to 3000 triangles"),
+        description=(f"Fig. 10 beetle lengthened, the paper's setup: libigl beetle.off decimated "
+                     f"to {len(F)} triangles ({len(V)} V); rear 20% and cabin sides fixed "
+                     f"({len(fixed)}); bonnet vertex {hood} moved forward by 25% of the car "
+                     f"length, the front window held in place ({len(window)} landmarks)."),
     )
 
 
@@ -761,6 +806,7 @@ _BUILDERS = {
     "cactus": lambda: _botsch_sorkine("cactus"),
     "bar": lambda: _botsch_sorkine("bar"),
     "beetle": _beetle,
+    "beetle_fig10": _beetle_fig10,
     "checkerboard": _checkerboard,
     "gingerman": _gingerman,
     "armadillo25k": lambda: _armadillo("armadillo25k", 25000),

@@ -238,6 +238,24 @@ def test_beetle_setup():
     assert np.all(V[c.fixed, 2] < lo[2] + 0.6 * np.ptp(V[:, 2]))    # nothing fixed at the front
 
 
+def test_beetle_fig10_setup():
+    """The paper's setup: the moved landmark on the bonnet, below and ahead of the window; the
+    window landmarks at rest, above the bonnet; the anchors those of the stored beetle case."""
+    c = C.get_case("beetle_fig10")
+    _check_case(c)
+    _deterministic("beetle_fig10", c)
+    V = c.vertices
+    lo, ext = V.min(0), np.ptp(V, axis=0)
+    h, window = c.landmarks[0], c.landmarks[1:]
+    assert 50 < len(window) < 120                                    # Table 1: 56 on 941 V
+    assert np.allclose(c.targets[0] - V[h], [0, 0, 0.25 * ext[2]])
+    assert np.array_equal(c.targets[1:], V[window])                  # held in place
+    assert abs(V[h, 0] - (lo[0] + ext[0] / 2)) < 0.03 * ext[0] and V[h, 2] > lo[2] + 0.75 * ext[2]
+    assert V[window, 1].min() > V[h, 1] and V[window, 2].max() < V[h, 2]
+    stored = C.get_case("beetle")
+    assert np.array_equal(np.union1d(c.fixed, window), np.union1d(stored.fixed, window))
+
+
 def test_armadillo_setup():
     c = C.get_case("armadillo")
     _check_case(c)
