@@ -184,9 +184,8 @@ class GaussNewton:
         self.L, self.D, self.LtL = reuse.get("metric", self._metric_key, self._metric)
         # LM damping metric M = LᵀL + diag(D_l2): the smoothness norm plus the L2 norm
         # (Settings.damping_l2: a little in grow mode, for the modes L does not see, so uniform
-        # growth stays cheap; more in edit mode, where it outweighs LᵀL on modes longer than
-        # about 0.6 of the diagonal, docs/design.md §8). Kept as LᵀL and a diagonal, like A:
-        # one matrix of LᵀL's pattern.
+        # growth stays cheap; dominant in edit mode, so damped steps stay near where the
+        # landmarks pull). Kept as LᵀL and a diagonal, like A: one matrix of LᵀL's pattern.
         self.damping_l2 = settings.resolved("damping_l2")
         self.D_l2 = self.damping_l2 * self.D
         self.where = where = problem.locality
