@@ -636,7 +636,9 @@ def beetle_fig10_picks(V):
     front window to same location" (Table 1: 56 landmarks on the paper's 941 vertices).
 
     - Hood landmark: among vertices near the symmetry plane (|x| < 3% of the width) on the
-      bonnet (z between 75% and 85% of the length), the highest one.
+      front half of the bonnet (z between 85% and 95% of the length), the highest one. Pulling
+      it forward by a quarter of the length with nothing widening (the cross-section there
+      extruded) adds about 15% to the capped volume.
     - Window landmarks, held at rest: the vertices with z between 55% and 70% of the length
       above 65% of the height (the bonnet ends at 62% of the height, the roof starts at 93%).
     - Fixed: as :func:`beetle_picks` (the rear and the sides of the cabin).
@@ -646,7 +648,7 @@ def beetle_fig10_picks(V):
     ext = hi - lo
     zr, yr = (V[:, 2] - lo[2]) / ext[2], (V[:, 1] - lo[1]) / ext[1]
     mid = np.abs(V[:, 0] - (lo[0] + hi[0]) / 2) < 0.03 * ext[0]
-    bonnet = np.flatnonzero(mid & (zr > 0.75) & (zr < 0.85))
+    bonnet = np.flatnonzero(mid & (zr > 0.85) & (zr < 0.95))
     hood = int(bonnet[np.argmax(V[bonnet, 1])])
     window = np.flatnonzero((zr > 0.55) & (zr < 0.70) & (yr > 0.65))
     _, fixed = beetle_picks(V)
