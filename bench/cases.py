@@ -591,6 +591,16 @@ def beetle_mesh(faces=3000):
     return decimated("libigl_tutorial_data/beetle.off", faces)
 
 
+def _highest_on_symmetry_plane(V, z_from, z_to):
+    """The highest vertex (max y) among those near the symmetry plane (|x| < 3% of the width)
+    with z between the fractions ``z_from`` and ``z_to`` of the length (beetle axes)."""
+    lo, hi = V.min(0), V.max(0)
+    zr = (V[:, 2] - lo[2]) / (hi - lo)[2]
+    mid = np.abs(V[:, 0] - (lo[0] + hi[0]) / 2) < 0.03 * (hi - lo)[0]
+    band = np.flatnonzero(mid & (zr > z_from) & (zr < z_to))
+    return int(band[np.argmax(V[band, 1])])
+
+
 def beetle_picks(V):
     """Picks on the decimated beetle (length along z, +y up, width along x; the front is +z:
     the roof peak is behind the middle and the long flat hood slopes down towards +z).
@@ -603,31 +613,10 @@ def beetle_picks(V):
       the half width and z below the middle + 10% of the length).
     """
     lo, hi = V.min(0), V.max(0)
-    ext = hi - lo
-    zr = (V[:, 2] - lo[2]) / ext[2]
-    mid = np.abs(V[:, 0] - (lo[0] + hi[0]) / 2) < 0.03 * ext[0]
-    front = np.flatnonzero(mid & (zr > 0.60) & (zr < 0.85))
-    hood = int(front[np.argmax(V[front, 1])])
+    zr = (V[:, 2] - lo[2]) / (hi - lo)[2]
     half = np.abs(V[:, 0] - (lo[0] + hi[0]) / 2)
     fixed = np.flatnonzero((zr < 0.20) | ((half > 0.90 * half.max()) & (zr < 0.60)))
-    return hood, fixed
-
-
-def _beetle():
-    V, F = beetle_mesh(3000)
-    hood, fixed = beetle_picks(V)
-    length = float(np.ptp(V[:, 2]))
-    landmarks = np.array([hood], dtype=np.int64)
-    targets = V[landmarks] + np.array([0.0, 0.0, 0.25 * length])
-    return Case(
-        name="beetle", vertices=V, triangles=F, landmarks=landmarks, targets=targets,
-        fixed=fixed, settings={}, ground_truth=None,
-        paper_row=dict(PAPER_TABLE1["beetle"], note="paper mesh 941 V; ours = libigl beetle "
-                       "decimated to 3000 triangles"),
-        description=(f"Fig. 10 beetle lengthened: libigl beetle.off decimated to {len(F)} "
-                     f"triangles ({len(V)} V); rear 20% and cabin sides fixed ({len(fixed)}); "
-                     f"windshield-top vertex {hood} moved forward by 25% of the car length."),
-    )
+    return _highest_on_symmetry_plane(V, 0.60, 0.85), fixed
 
 
 def beetle_fig10_picks(V):
@@ -645,33 +634,47 @@ def beetle_fig10_picks(V):
 
     Returns (hood, window, fixed)."""
     lo, hi = V.min(0), V.max(0)
-    ext = hi - lo
-    zr, yr = (V[:, 2] - lo[2]) / ext[2], (V[:, 1] - lo[1]) / ext[1]
-    mid = np.abs(V[:, 0] - (lo[0] + hi[0]) / 2) < 0.03 * ext[0]
-    bonnet = np.flatnonzero(mid & (zr > 0.85) & (zr < 0.95))
-    hood = int(bonnet[np.argmax(V[bonnet, 1])])
+    zr, yr = (V[:, 2] - lo[2]) / (hi - lo)[2], (V[:, 1] - lo[1]) / (hi - lo)[1]
     window = np.flatnonzero((zr > 0.55) & (zr < 0.70) & (yr > 0.65))
     _, fixed = beetle_picks(V)
-    return hood, window, np.setdiff1d(fixed, window)
+    return _highest_on_symmetry_plane(V, 0.85, 0.95), window, np.setdiff1d(fixed, window)
+
+
+def _beetle_case(name, V, F, hood, window, fixed, note, description):
+    """A Fig. 10 beetle case on mesh (V, F): the ``hood`` vertex moves forward by a quarter of
+    the car's length, the ``window`` vertices are landmarks held at rest; ``note`` goes into
+    the paper row."""
+    landmarks = np.concatenate([[hood], window]).astype(np.int64)
+    targets = V[landmarks].copy()
+    targets[0, 2] += 0.25 * float(np.ptp(V[:, 2]))
+    return Case(
+        name=name, vertices=V, triangles=F, landmarks=landmarks, targets=targets,
+        fixed=fixed, settings={}, ground_truth=None,
+        paper_row=dict(PAPER_TABLE1["beetle"], note=note), description=description,
+    )
+
+
+def _beetle():
+    V, F = beetle_mesh(3000)
+    hood, fixed = beetle_picks(V)
+    return _beetle_case(
+        "beetle", V, F, hood, [], fixed,
+        "paper mesh 941 V; ours = libigl beetle decimated to 3000 triangles",
+        f"Fig. 10 beetle lengthened: libigl beetle.off decimated to {len(F)} triangles "
+        f"({len(V)} V); rear 20% and cabin sides fixed ({len(fixed)}); windshield-top vertex "
+        f"{hood} moved forward by 25% of the car length.")
 
 
 def _beetle_fig10():
     V, F = beetle_mesh(3000)
     hood, window, fixed = beetle_fig10_picks(V)
-    length = float(np.ptp(V[:, 2]))
-    landmarks = np.concatenate([[hood], window]).astype(np.int64)
-    targets = V[landmarks].copy()
-    targets[0, 2] += 0.25 * length
-    return Case(
-        name="beetle_fig10", vertices=V, triangles=F, landmarks=landmarks, targets=targets,
-        fixed=fixed, settings={}, ground_truth=None,
-        paper_row=dict(PAPER_TABLE1["beetle"], note="paper mesh 941 V, 56 landmarks; ours = "
-                       "libigl beetle decimated to 3000 triangles"),
-        description=(f"Fig. 10 beetle lengthened, the paper's setup: libigl beetle.off decimated "
-                     f"to {len(F)} triangles ({len(V)} V); rear 20% and cabin sides fixed "
-                     f"({len(fixed)}); bonnet vertex {hood} moved forward by 25% of the car "
-                     f"length, the front window held in place ({len(window)} landmarks)."),
-    )
+    return _beetle_case(
+        "beetle_fig10", V, F, hood, window, fixed,
+        "paper mesh 941 V, 56 landmarks; ours = libigl beetle decimated to 3000 triangles",
+        f"Fig. 10 beetle lengthened, the paper's setup: libigl beetle.off decimated to {len(F)} "
+        f"triangles ({len(V)} V); rear 20% and cabin sides fixed ({len(fixed)}); bonnet vertex "
+        f"{hood} moved forward by 25% of the car length, the front window held in place "
+        f"({len(window)} landmarks).")
 
 
 def _checkerboard(n=41, half=2, degrees=90.0):
