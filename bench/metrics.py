@@ -396,11 +396,12 @@ def boundary_caps(triangles):
     return np.array(caps, dtype=np.int64).reshape(-1, 3), loops
 
 
-def capped_volume(vertices, triangles):
+def capped_volume(vertices, triangles, caps=None):
     """:func:`volume` of the mesh with each hole closed by a fan from its boundary loop's
-    centroid (:func:`boundary_caps`); the plain volume for a closed mesh."""
+    centroid (:func:`boundary_caps`, or ``caps``: its result for these triangles); the plain
+    volume for a closed mesh."""
     x = np.asarray(vertices, dtype=np.float64)
-    caps, loops = boundary_caps(triangles)
+    caps, loops = boundary_caps(triangles) if caps is None else caps
     if not loops:
         return volume(x, triangles)
     centres = np.array([x[loop].mean(axis=0) for loop in loops])

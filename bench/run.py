@@ -256,7 +256,16 @@ def run_case(name, backend="auto", overrides=None, progress_stream=None, save_ve
     baseline_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     t0 = time.perf_counter()
 
-    def progress(iteration=None, *args, **kwargs):
+    # The volume along the path: where an edit inflates (a stage of the continuation) shows in
+    # the iteration history, not only in the final shape.
+    caps = M.boundary_caps(case.triangles) if M.encloses_volume(rest, case.triangles) else None
+    volume_at = {}
+
+    def progress(iteration=None, vertices=None, *args, **kwargs):
+        index = _iteration_dict(iteration).get("index") if iteration is not None else None
+        if caps is not None and vertices is not None and isinstance(index, (int, np.integer)):
+            volume_at[int(index)] = M.capped_volume(vertices, case.triangles, caps) / \
+                M.capped_volume(rest, case.triangles, caps) - 1.0
         if progress_stream is None:
             return
         it = _to_diag100(_iteration_dict(iteration) if iteration is not None else {}, to_d100)
@@ -273,6 +282,9 @@ def run_case(name, backend="auto", overrides=None, progress_stream=None, save_ve
     x = np.asarray(result.vertices, dtype=np.float64)
     history = [_to_diag100(_iteration_dict(it), to_d100)
                for it in (getattr(result, "iterations", None) or [])]
+    for h in history:
+        if h.get("index") in volume_at:
+            h["relative_volume_change"] = volume_at[h["index"]]
     indices = [h.get("index") for h in history if isinstance(h.get("index"), (int, np.integer))]
     # a record with index 0 is the initial state, not a Gauss-Newton step
     n_iter = int(max(indices)) if indices and min(indices) == 0 else len(history)

@@ -74,6 +74,11 @@ def test_run_quick_subset_with_fake_solver(tmp_path):
     assert (out / "squarespike.vertices.npy").is_file()
     s = json.loads((out / "sphere.json").read_text())
     assert "relative_volume_change" in s["metrics"]            # closed mesh
+    # The volume along the path: the fake moves the landmarks halfway at each iteration.
+    volumes = [h["relative_volume_change"] for h in s["iteration_history"]]
+    assert len(volumes) == 3 and volumes[-1] == s["metrics"]["relative_volume_change"]
+    assert len(set(volumes)) == 3
+    assert all("relative_volume_change" not in h for h in d["iteration_history"])  # a sheet
     summary = (out / "SUMMARY.md").read_text()
     assert "| squarespike | 441 / 800 |" in summary and "Timing breakdown" in summary
 
