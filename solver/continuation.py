@@ -10,7 +10,8 @@ buckling on the way. Each time progress stalls the solve moves to the next :clas
 3. ``edit`` mode only, still while they are not reached: the cheap region of the bias widens by
    :data:`~.locality.SPREAD` until it covers the mesh, then α drops to ``alpha_min`` in one stage
    (the bias keeps the problem well posed), then β tenfold, down to ``beta_min``. A stage
-   before a lower β also ends when the landmarks stop approaching (``gauss_newton.py``).
+   before a lower β also ends when the landmarks stop approaching, and a stage with a lowered
+   β ends the solve once they are reached (``gauss_newton.py``).
 
 Stages are values: each function returns a new one, nothing here holds or changes solver state.
 """

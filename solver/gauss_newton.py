@@ -422,7 +422,7 @@ class GaussNewton:
             history.append(self._report(index, state, res, phi, float(np.abs(trial.step.zp).max()), clock))
             progress(history[-1], self.positions(state.x, state.motions))
             reached = self._landmarks_reached(history[-1])
-            if self._done(history[-1], phi):
+            if self._done(history[-1], phi) or (reached and self._bias_lowered()):
                 return stop(Stop.REACHED)
             tiny = phi <= 1e-16 * history[0].objective
             if decrease < s.continuation or tiny or self._approach_stalls(history, reached):
@@ -572,6 +572,13 @@ class GaussNewton:
         (Φ is scale-free: the mesh is normalized), or the landmarks met exactly."""
         return (self._landmarks_reached(it) and not self.stage.thinner
                 and (phi <= PHI_FLOOR or it.landmark_max * self.pb.to_diag100 <= 1e-9))
+
+    def _bias_lowered(self):
+        """In a stage whose β is below the settings' (on the final shell), reaching the landmarks
+        ends the solve: β is lowered only to reach them, and iterating on buys accuracy below
+        the tolerance with plastic change the bias no longer prices (the Fig. 10 beetle: reached
+        at landmark 0.092 and +32% volume, it went on to 0.075 and +51%)."""
+        return not self.stage.thinner and self.stage.beta < self.settings.resolved("beta")
 
     def _landmarks_reached(self, it):
         return it.landmark_max * self.pb.to_diag100 <= self.settings.landmark_tolerance

@@ -247,3 +247,28 @@ def test_a_step_that_never_finds_a_decrease_stops_as_no_decrease_not_converged()
     trust = TrustRegion(gn.settings.damping, gn.settings.max_displacement, gn.settings.max_displacement)
     stop, _ = gn._trial(state, res, phi, trust, False, lambda: False)
     assert stop is Stop.NO_DECREASE
+
+
+def test_a_stage_with_a_lowered_bias_ends_once_the_landmarks_are_reached(monkeypatch):
+    """β is lowered only to reach the landmarks: in a stage with a lowered β the solve stops at
+    the first iteration that reaches them. Iterating on there buys accuracy below the tolerance
+    with plastic change the lowered bias hardly prices."""
+    from plastic_deform.solver import solve
+    from plastic_deform.solver.gauss_newton import GaussNewton
+
+    X, F = grid(9, bump=0.3)
+    s = Settings(mode="edit", beta=10.0)     # too stiff a start for the pull: β must come down
+    diag = np.linalg.norm(np.ptp(X, axis=0))
+
+    def run():
+        r = solve(X, F, [40], [X[40] + [0, 0, 0.8]], fixed=list(range(9)), settings=s)
+        errors = [100 * it.landmark_max / diag for it in r.iterations]
+        return r, errors, np.abs(r.plastic.s - identity_plasticity(len(F))[:, :3]).sum()
+
+    stopped, errors, change = run()
+    assert stopped.stop_reason == "landmarks reached" and stopped.plastic.beta < s.beta
+    assert errors[-1] <= s.landmark_tolerance < errors[-2]
+    monkeypatch.setattr(GaussNewton, "_bias_lowered", lambda self: False)
+    on, errors_on, change_on = run()
+    assert len(errors_on) > len(errors) and errors_on[:len(errors)] == errors
+    assert change_on > change
