@@ -259,16 +259,18 @@ def run_case(name, backend="auto", overrides=None, progress_stream=None, save_ve
     # The volume along the path: where an edit inflates (a stage of the continuation) shows in
     # the iteration history, not only in the final shape.
     caps = M.boundary_caps(case.triangles) if M.encloses_volume(rest, case.triangles) else None
+    rest_volume = M.capped_volume(rest, case.triangles, caps) if caps is not None else None
     volume_at = {}
 
     def progress(iteration=None, vertices=None, *args, **kwargs):
-        index = _iteration_dict(iteration).get("index") if iteration is not None else None
+        it = _iteration_dict(iteration) if iteration is not None else {}
+        index = it.get("index")
         if caps is not None and vertices is not None and isinstance(index, (int, np.integer)):
-            volume_at[int(index)] = M.capped_volume(vertices, case.triangles, caps) / \
-                M.capped_volume(rest, case.triangles, caps) - 1.0
+            volume = M.capped_volume(vertices, case.triangles, caps)
+            volume_at[int(index)] = volume / rest_volume - 1.0
         if progress_stream is None:
             return
-        it = _to_diag100(_iteration_dict(iteration) if iteration is not None else {}, to_d100)
+        it = _to_diag100(it, to_d100)
         it["elapsed"] = time.perf_counter() - t0
         progress_stream.write(PROGRESS_TAG + json.dumps(_jsonable(it)) + "\n")
         progress_stream.flush()
